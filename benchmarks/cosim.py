@@ -9,7 +9,7 @@ step (40,000 steps), Gauss-Seidel.  Reports, best of ``--repeat`` runs:
 * a timed run: time inside the FMU calls per FMU against the master's own time
   (the clock reads add a little to both);
 * the floor: the same wiring with do-nothing pythonfmu FMUs
-  (``plant_fmus.fmi_build.null_fmu_spec``) through the same master;
+  (``fmu_controller.fmi_build.null_fmu_spec``) through the same master;
 * for comparison, a naive master on the same four FMUs: fmpy's convenience
   methods ``setReal`` / ``doStep`` / ``getReal`` with lists and value
   references looked up by name every step.
@@ -36,14 +36,14 @@ from orchestrator import Master, load_system
 
 
 def build_loop(work: Path, stop: float, step: float) -> Path:
-    from fmu_controller.demo import LoopOptions, build_cstr_loop, paper_controller
+    from hinf_cosim.demo import LoopOptions, build_cstr_loop, paper_controller
 
     return build_cstr_loop(work / "cstr", paper_controller(8), LoopOptions(stop=stop, step=step, transient=min(5.0, stop / 2)))
 
 
 def build_floor(work: Path, stop: float, step: float) -> Path:
     """The CSTR wiring with do-nothing FMUs of the same input/output counts."""
-    from plant_fmus.fmi_build import build_fmu, null_fmu_spec
+    from fmu_controller.fmi_build import build_fmu, null_fmu_spec
 
     d = work / "floor"
     d.mkdir()
@@ -122,7 +122,7 @@ def accuracy(work: Path, stop: float = 10.0, steps=(0.01, 0.005, 0.002, 0.001, 0
 
     import numpy as np
 
-    from fmu_controller.demo import LoopOptions, build_cstr_loop, paper_controller
+    from hinf_cosim.demo import LoopOptions, build_cstr_loop, paper_controller
 
     path = Path(__file__).resolve().parents[1] / "tests" / "orchestrator" / "test_cstr_loop.py"
     spec = importlib.util.spec_from_file_location("cstr_dde_reference", path)

@@ -30,7 +30,7 @@ from fmpy.fmi2 import FMU2Slave
 
 from fmu_controller.controller_file import ControllerSpec
 from fmu_controller.controller_fmu import export_controller
-from plant_fmus.fmi_build import build_fmu, null_fmu_spec
+from fmu_controller.fmi_build import build_fmu, null_fmu_spec
 
 DT = 1e-3
 

@@ -8,7 +8,7 @@ through fmpy's raw ctypes functions (``fmu.fmi2SetReal`` etc.) for
 * a pythonfmu FMU with the same interface (2 inputs, 3 outputs) whose
   ``do_step`` returns immediately.
 
-Both FMUs are built here with :mod:`plant_fmus.fmi_build` and run in the same
+Both FMUs are built here with :mod:`fmu_controller.fmi_build` and run in the same
 process, interleaved over several rounds; the median per-call CPU time
 (``time.process_time``, so other jobs on the machine count less) is reported.
 
@@ -30,7 +30,7 @@ from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Slave
 
 from plant_fmus.build import build_plant
-from plant_fmus.fmi_build import FmuBuildSpec, build_fmu
+from fmu_controller.fmi_build import FmuBuildSpec, build_fmu
 
 NULL_SCRIPT = '''
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real

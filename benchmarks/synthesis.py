@@ -28,30 +28,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from fmu_controller.problem import TrackingProblem, problem_from_mapping  # noqa: E402
+from fmu_controller.problem import TrackingProblem  # noqa: E402
+from tests.support.problems import random_problem  # noqa: E402
 
-
-def random_problem(n: int, seed: int = 0, mu: float = 0.3) -> TrackingProblem:
-    """A seeded random delayed unified model: A Hurwitz with margin 1, small Ad and Bp, H = I."""
-    rng = np.random.default_rng(seed)
-    L = max(1, n // 2)
-    A = rng.standard_normal((n, n)) / np.sqrt(n)
-    A = A - (np.max(np.linalg.eigvals(A).real) + 1.0) * np.eye(n)
-    plant = {
-        "A": A.tolist(),
-        "Ad": (0.2 * rng.standard_normal((n, n)) / np.sqrt(n)).tolist(),
-        "Bp": (0.3 * rng.standard_normal((n, L)) / np.sqrt(n)).tolist(),
-        "Bu": rng.standard_normal((n, 1)).tolist(),
-        "Bw": (rng.standard_normal((n, 1)) / np.sqrt(n)).tolist(),
-        "Cq": (rng.standard_normal((L, n)) / np.sqrt(n)).tolist(),
-        "Cy": (rng.standard_normal((1, n)) / np.sqrt(n)).tolist(),
-        "H": [1.0] * L, "d": 0.2, "mu": mu,
-    }
-    return problem_from_mapping({
-        "plant": plant,
-        "reference": {"Ar": [[0.0, 1.0], [-4.0, -2.0]], "Br": [[0.0], [1.0]], "Cr": [[4.0, 0.0]]},
-        "design": {"T": 0.01, "k": 8},
-    }, name=f"random-n{n}-seed{seed}")
 
 
 def _naive(problem: TrackingProblem) -> dict:

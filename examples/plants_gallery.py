@@ -1,6 +1,6 @@
 """The plant gallery: every registered plant's closed loop, one table.
 
-A thin wrapper over :mod:`fmu_controller.plant_demo` (the library does the
+A thin wrapper over :mod:`hinf_cosim.plant_demo` (the library does the
 work: problem from the plant definition and its ``demo_reference()``,
 synthesis, controller FMU, plant and source FMUs, system file, co-simulation,
 metrics, plot).  The installed command for one plant is
@@ -24,7 +24,7 @@ import logging
 import sys
 from pathlib import Path
 
-from fmu_controller.plant_demo import (
+from hinf_cosim.plant_demo import (
     Certification,
     PlantDemoOptions,
     PlantDemoResult,
@@ -40,7 +40,7 @@ PLANTS = ("manipulator", "chua", "chua_network", "grn")
 
 def build_closed_loop(plant: str, out_dir: str | Path, *, stop: float | None = None, fast: bool = False,
                       problem_file: str | Path | None = None) -> PlantLoop:
-    """:func:`fmu_controller.plant_demo.build_plant_loop` with the gallery's switches.
+    """:func:`hinf_cosim.plant_demo.build_plant_loop` with the gallery's switches.
 
     ``fast`` certifies at the design gamma only (no Theorem 1 EVP);
     ``problem_file`` designs for that problem (for the network its number of

@@ -21,8 +21,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from fmu_controller.problem import TrackingProblem
-from plant_fmus.errors import DimensionError
-from plant_fmus.model import UnifiedModel
+from fmu_controller.errors import DimensionError
+from fmu_controller.model import UnifiedModel
 
 __all__ = ["AugmentedSystem", "augment", "fold_delays", "effective_plant", "closed_loop"]
 

@@ -23,8 +23,8 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from plant_fmus.errors import DimensionError, InputError
-from plant_fmus.model import as_matrix
+from fmu_controller.errors import DimensionError, InputError
+from fmu_controller.model import as_matrix
 
 FORMAT = "hinf-cosim-controller"
 VERSION = 1

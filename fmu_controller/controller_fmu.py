@@ -30,8 +30,8 @@ from typing import Sequence
 import numpy as np
 
 from fmu_controller.controller_file import ControllerSpec
-from plant_fmus.errors import DimensionError, InputError
-from plant_fmus.fmi_build import FmuBuildSpec, build_fmu, render_script
+from fmu_controller.errors import DimensionError, InputError
+from fmu_controller.fmi_build import FmuBuildSpec, build_fmu, render_script
 
 __all__ = ["export_controller", "controller_build_spec", "controller_variable_names"]
 
@@ -54,7 +54,7 @@ def controller_variable_names(spec: ControllerSpec) -> dict[str, list[str]]:
 
 
 def controller_build_spec(spec: ControllerSpec, xr0: Sequence[float] | None = None) -> FmuBuildSpec:
-    """The :class:`~plant_fmus.fmi_build.FmuBuildSpec` of the controller FMU for ``spec``."""
+    """The :class:`~fmu_controller.fmi_build.FmuBuildSpec` of the controller FMU for ``spec``."""
     for name in ("K1", "K2", "Ar", "Br", "Cr"):
         mat = np.asarray(getattr(spec, name), dtype=float)
         if not np.all(np.isfinite(mat)):

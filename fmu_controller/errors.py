@@ -1,13 +1,17 @@
-"""Errors of the synthesis method and the controller FMU.
+"""The error hierarchy of hinf-cosim: one root, every class also a built-in.
 
-The hierarchy is rooted in :class:`plant_fmus.errors.HinfCosimError`; each
-class also derives from the built-in that describes it.  CLI exit codes:
-:class:`InputError` -> 2, :class:`NotCertifiedError` / :class:`InfeasibleError` -> 1.
+Every error the library raises on purpose derives from :class:`HinfCosimError`
+and from the built-in exception that describes it best, so callers can catch
+either (a dimension error is a ``ValueError``).  ``plant_fmus`` and the
+application layer (:mod:`hinf_cosim`) raise these same classes; the
+orchestrator, which must not import this package, has its own root
+(:class:`orchestrator.OrchestratorError`) built the same way.
+
+The command line maps them to exit codes (:class:`hinf_cosim.exit_codes.ExitCode`):
+:class:`InputError` -> 2 (bad input); every other :class:`HinfCosimError` -> 1.
 """
 
 from __future__ import annotations
-
-from plant_fmus.errors import BuildError, DimensionError, HinfCosimError, InputError
 
 __all__ = [
     "HinfCosimError",
@@ -18,6 +22,22 @@ __all__ = [
     "InfeasibleError",
     "NotCertifiedError",
 ]
+
+
+class HinfCosimError(Exception):
+    """Root of every error raised on purpose by hinf-cosim."""
+
+
+class InputError(HinfCosimError, ValueError):
+    """User input (a problem file, a parameter, a gain) is not what was expected."""
+
+
+class DimensionError(InputError):
+    """A matrix or vector has the wrong shape."""
+
+
+class BuildError(HinfCosimError, RuntimeError):
+    """An FMU could not be built or patched."""
 
 
 class SolverError(HinfCosimError, RuntimeError):

@@ -19,8 +19,8 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from plant_fmus.errors import DimensionError, InputError
-from plant_fmus.model import UnifiedModel, as_matrix, _scalar
+from fmu_controller.errors import DimensionError, InputError
+from fmu_controller.model import UnifiedModel, as_matrix, _scalar
 
 __all__ = ["ReferenceModel", "Design", "TrackingProblem", "load_problem", "problem_from_mapping"]
 

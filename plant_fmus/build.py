@@ -4,7 +4,7 @@
 into a Python-backed FMI 2.0 co-simulation FMU: the runtime template
 ``plant_fmus/runtime/plant_slave.py`` plus the plant's kernel source plus the
 build-time values (``BUILD_CONFIG``), built and post-processed by
-:mod:`plant_fmus.fmi_build`.
+:mod:`fmu_controller.fmi_build`.
 
 FMU interface (``n`` states, ``m`` inputs, ``s`` disturbances, ``l`` outputs):
 
@@ -25,8 +25,8 @@ from pathlib import Path
 from typing import Any, Mapping
 
 from plant_fmus.definition import PlantDefinition, fmi_name
-from plant_fmus.errors import BuildError
-from plant_fmus.fmi_build import FmuBuildSpec, build_fmu, render_script
+from fmu_controller.errors import BuildError
+from fmu_controller.fmi_build import FmuBuildSpec, build_fmu, render_script
 from plant_fmus.plants import get_plant
 
 __all__ = ["RUNTIME_TEMPLATE", "build_plant", "plant_script", "plant_build_spec", "plant_config",
@@ -114,7 +114,7 @@ def plant_script(definition: PlantDefinition, params: Mapping[str, Any] | None =
 
 
 def plant_build_spec(definition: PlantDefinition, params: Mapping[str, Any] | None = None) -> FmuBuildSpec:
-    """What :func:`plant_fmus.fmi_build.build_fmu` needs: script, dependencies, units, descriptions."""
+    """What :func:`fmu_controller.fmi_build.build_fmu` needs: script, dependencies, units, descriptions."""
     units: dict[str, str] = {}
     descriptions: dict[str, str] = {}
     for p in definition.all_parameters():

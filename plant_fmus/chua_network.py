@@ -40,7 +40,7 @@ import numpy as np
 
 from plant_fmus import chua
 from plant_fmus.definition import DelayProfile, Kernel, Parameter, PlantDefinition, SectorRegion, Signal
-from plant_fmus.errors import InputError
+from fmu_controller.errors import InputError
 
 __all__ = ["CHUA_NETWORK", "DEFAULT_N", "make_chua_network", "ring_coupling", "demo_reference"]
 

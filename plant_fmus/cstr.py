@@ -97,7 +97,7 @@ def demo_reference() -> dict[str, Any]:
     not the EVP); r = sin(0.5 t) + 3 (eq. 33); noise amplitude 0.01; zero initial history (as
     the paper; x2 = 0 starts below the region's 0.1).  Communication step 1 ms, as ``hinf-cosim
     demo`` (coupling error 2.6e-4 in y there).  The full section-4 reproduction (k = 8 and 15,
-    both references, the paper's printed gains) is ``hinf-cosim demo`` (fmu_controller.demo).
+    both references, the paper's printed gains) is ``hinf-cosim demo`` (hinf_cosim.demo).
 
     Keys: see :mod:`plant_fmus.plants` (the demo-scenario contract).
     """

@@ -69,8 +69,8 @@ from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
-from plant_fmus.errors import DimensionError, InputError
-from plant_fmus.model import UnifiedModel
+from fmu_controller.errors import DimensionError, InputError
+from fmu_controller.model import UnifiedModel
 
 __all__ = [
     "Signal",

@@ -11,7 +11,7 @@ the number of states, so it cannot be an FMU parameter) is also listed in
 
 A plant module may define ``demo_reference() -> dict``, the closed-loop
 scenario of ``hinf-cosim demo --plant NAME`` (:func:`demo_scenario`).  Its keys
-(plain data; :mod:`fmu_controller.plant_demo` reads them):
+(plain data; :mod:`hinf_cosim.plant_demo` reads them):
 
 ``tracking``
     reference model ``Ar``, ``Br``, ``Cr`` and design ``T``, ``k``, optional
@@ -39,7 +39,7 @@ import importlib
 import operator
 
 from plant_fmus.definition import PlantDefinition
-from plant_fmus.errors import InputError
+from fmu_controller.errors import InputError
 
 __all__ = ["PLANTS", "SIZED", "plant_names", "get_plant", "size_option", "default_size", "demo_scenario"]
 

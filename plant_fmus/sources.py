@@ -29,8 +29,8 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any, Mapping
 
-from plant_fmus.errors import InputError
-from plant_fmus.fmi_build import FmuBuildSpec, build_fmu, render_script
+from fmu_controller.errors import InputError
+from fmu_controller.fmi_build import FmuBuildSpec, build_fmu, render_script
 
 __all__ = ["SourceKind", "SourceSpec", "build_source", "source_build_spec", "parse_source_params", "DEFAULTS"]
 
@@ -162,7 +162,7 @@ def _template() -> str:
 
 
 def source_build_spec(spec: SourceSpec) -> FmuBuildSpec:
-    """The :class:`~plant_fmus.fmi_build.FmuBuildSpec` of the source FMU for ``spec``."""
+    """The :class:`~fmu_controller.fmi_build.FmuBuildSpec` of the source FMU for ``spec``."""
     p = spec.params
     config: dict[str, Any] = {"kind": spec.kind.value}
     if spec.kind is SourceKind.SINE:

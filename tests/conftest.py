@@ -2,32 +2,25 @@
 
 from __future__ import annotations
 
-import importlib.util
 from pathlib import Path
 
 import pytest
 
+from tests.support.closed_form_fmus import build_test_fmus
+
 
 # ---- orchestrator -------------------------------------------------------------------------------
-
-def _orch_test_fmus_module():
-    path = Path(__file__).parent / "orchestrator" / "orch_test_fmus.py"
-    spec = importlib.util.spec_from_file_location("orch_test_fmus", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
 
 @pytest.fixture(scope="session")
 def orch_fmus(tmp_path_factory) -> dict[str, Path]:
     """The master's closed-form test FMUs (true output dependencies declared), built once."""
-    return _orch_test_fmus_module().build_test_fmus(tmp_path_factory.mktemp("orch_fmus"))
+    return build_test_fmus(tmp_path_factory.mktemp("orch_fmus"))
 
 
 @pytest.fixture(scope="session")
 def orch_fmus_undeclared(tmp_path_factory) -> dict[str, Path]:
     """The same FMUs as plain pythonfmu builds them (no dependencies: 'depends on all inputs')."""
-    return _orch_test_fmus_module().build_test_fmus(tmp_path_factory.mktemp("orch_fmus_plain"), with_dependencies=False)
+    return build_test_fmus(tmp_path_factory.mktemp("orch_fmus_plain"), with_dependencies=False)
 
 
 # ---- FMU builds: controller, sources, do-nothing FMU; fmpy harness (FMU-infrastructure helper) -----
@@ -90,7 +83,7 @@ def source_fmus(fmu_build_dir):
 @pytest.fixture(scope="session")
 def null_fmu(fmu_build_dir):
     """Do-nothing FMU: inputs in_1, in_2; output out_1."""
-    from plant_fmus.fmi_build import build_fmu, null_fmu_spec
+    from fmu_controller.fmi_build import build_fmu, null_fmu_spec
 
     return build_fmu(null_fmu_spec(2, 1), fmu_build_dir / "null.fmu")
 
@@ -178,7 +171,7 @@ def issue5_plant_fmu(tmp_path_factory):
     """
     from plant_fmus.build import build_plant, plant_build_spec
     from plant_fmus.chua_network import make_chua_network
-    from plant_fmus.fmi_build import build_fmu
+    from fmu_controller.fmi_build import build_fmu
 
     root = tmp_path_factory.mktemp("issue5_plants")
     cache: dict[str, Path] = {}
@@ -210,7 +203,7 @@ def cstr_fmu(tmp_path_factory) -> Path:
 @pytest.fixture(scope="session")
 def orch_cstr_loop(tmp_path_factory) -> Path:
     """The paper's k = 8 CSTR loop without noise (controller, plant, sine reference): its system file."""
-    from fmu_controller.demo import LoopOptions, build_cstr_loop, paper_controller
+    from hinf_cosim.demo import LoopOptions, build_cstr_loop, paper_controller
 
     return build_cstr_loop(
         tmp_path_factory.mktemp("orch_cstr"), paper_controller(8),

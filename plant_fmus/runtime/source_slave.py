@@ -30,7 +30,7 @@ import random
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real
 from pythonfmu.enums import Fmi2Status
 
-BUILD_CONFIG = {}  # replaced at build time by plant_fmus.fmi_build.render_script
+BUILD_CONFIG = {}  # replaced at build time by fmu_controller.fmi_build.render_script
 
 _INSTANTIATED, _INIT, _STEP, _TERMINATED = 0, 1, 2, 3
 _PHASE_NAMES = ("instantiated", "initialization mode", "step mode", "terminated")

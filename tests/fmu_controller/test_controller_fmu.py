@@ -12,11 +12,11 @@ import pytest
 import scipy.linalg
 from fmpy import read_model_description
 
-from fmu_controller.cli import main
+from hinf_cosim.cli import main
 from fmu_controller.controller_file import save_controller
 from fmu_controller.controller_fmu import controller_build_spec, export_controller
-from plant_fmus.errors import DimensionError, InputError
-from plant_fmus.fmi_build import validate_fmu
+from fmu_controller.errors import DimensionError, InputError
+from fmu_controller.fmi_build import validate_fmu
 
 AR = np.array([[0.0, 1.0], [-4.0, -2.0]])
 BR = np.array([[0.0], [1.0]])

@@ -15,7 +15,7 @@ import pytest
 
 from fmu_controller import lmi, sdp
 from fmu_controller.augmented import augment
-from tests.fmu_controller.conftest import PAPER_K8, linear_problem, random_delayed_problem
+from tests.support.problems import PAPER_K8, linear_problem, random_delayed_problem
 
 REL = 1e-10
 

@@ -16,7 +16,7 @@ from fmu_controller.solver import SolveOutcome, SolveStatus
 from fmu_controller.synthesis import (
     CertifyOptions, Method, ResultStatus, SolveOptions, Solver, SynthesisOptions, certify, resolve_method, synthesize,
 )
-from tests.fmu_controller.conftest import (
+from tests.support.problems import (
     PAPER_K8, PAPER_K15, cstr_mapping, delay_margin_problem, linear_problem, random_delayed_problem,
 )
 

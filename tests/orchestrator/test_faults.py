@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fmu_controller.cli import main
+from hinf_cosim.cli import main
 from orchestrator import FmuCallError, Master, load_system, read_csv, run_system
 
 

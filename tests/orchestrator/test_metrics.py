@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from fmu_controller.cli import main
+from hinf_cosim.cli import main
 from orchestrator import MetricsSpec, VariableRef, compute_metrics, load_system, run_system
 
 

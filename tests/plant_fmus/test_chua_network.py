@@ -7,11 +7,11 @@ import pytest
 
 from plant_fmus.chua import CHUA
 from plant_fmus.chua_network import CHUA_NETWORK, make_chua_network, ring_coupling
-from plant_fmus.errors import InputError
-from plant_fmus.fmi_build import validate_fmu
+from fmu_controller.errors import InputError
+from fmu_controller.fmi_build import validate_fmu
 from plant_fmus.plants import get_plant
 
-from issue5_support import (assert_problem_matches, dde_reference, initial_start_values, run_plant_fmu,
+from tests.support.plant_checks import (assert_problem_matches, dde_reference, initial_start_values, run_plant_fmu,
                             run_closed_loop_and_check, default_delay_accuracy)
 
 
@@ -85,6 +85,6 @@ def test_closed_loop_tracks_within_the_certified_gain(tmp_path):
 
 def test_plant_fmu_at_default_settings_matches_reference_with_time_varying_delay(issue5_plant_fmu, open_fmu):
     # default tau(t) (vanishes periodically for tau0 = |tau1|), default internal step, inputs held over 0.1 s,
-    # against plant_fmus.reference.solve_reference (DOP853 1e-11); measured 5.2e-7 over 5 s (chaotic nodes)
+    # against tests.support.dde_oracle.solve_reference (DOP853 1e-11); measured 5.2e-7 over 5 s (chaotic nodes)
     err = default_delay_accuracy(open_fmu, issue5_plant_fmu("chua_network_n2"), make_chua_network(2), [0.1, 0.0, 0.0, -0.1, 0.0, 0.0], 5.0, lambda s: [0.0, 0.1])
     assert err < 1e-6

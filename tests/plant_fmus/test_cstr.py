@@ -10,7 +10,7 @@ import pytest
 
 from fmu_controller.problem import load_problem
 from plant_fmus.cstr import CSTR, H_PAPER
-from plant_fmus.model import MATRIX_NAMES
+from fmu_controller.model import MATRIX_NAMES
 
 EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "cstr.toml"
 

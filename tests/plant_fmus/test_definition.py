@@ -21,8 +21,8 @@ import pytest
 
 from plant_fmus.build import expand_vector_statements, plant_script, slave_class_name
 from plant_fmus.definition import DelayProfile, Parameter, fmi_name
-from plant_fmus.errors import InputError
-from plant_fmus.fmi_build import find_slave_class
+from fmu_controller.errors import InputError
+from fmu_controller.fmi_build import find_slave_class
 from plant_fmus.plants import get_plant, plant_names
 
 PLANTS = plant_names()

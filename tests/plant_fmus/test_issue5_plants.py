@@ -13,7 +13,7 @@ import pytest
 from plant_fmus.chua_network import make_chua_network
 from plant_fmus.plants import get_plant
 
-from issue5_support import EXAMPLES, assert_state_round_trip, closed_loop_delay_free_matrix, synthesize_and_certify
+from tests.support.plant_checks import EXAMPLES, assert_state_round_trip, closed_loop_delay_free_matrix, synthesize_and_certify
 
 #: (problem file, FMU fixture key, plant definition factory). The network uses its smallest
 #: size (N = 2, n = 6, augmented N = 8), which keeps its synthesis around a second or two.

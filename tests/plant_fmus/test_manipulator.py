@@ -7,10 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from plant_fmus.fmi_build import validate_fmu
+from fmu_controller.fmi_build import validate_fmu
 from plant_fmus.manipulator import MANIPULATOR, sector_bound
 
-from issue5_support import (assert_problem_matches, dde_reference, initial_start_values, run_plant_fmu,
+from tests.support.plant_checks import (assert_problem_matches, dde_reference, initial_start_values, run_plant_fmu,
                             run_closed_loop_and_check, default_delay_accuracy)
 
 
@@ -86,6 +86,6 @@ def test_closed_loop_tracks_within_the_certified_gain(tmp_path):
 
 def test_plant_fmu_at_default_settings_matches_reference_with_time_varying_delay(issue5_plant_fmu, open_fmu):
     # default tau(t) (vanishes periodically for tau0 = |tau1|), default internal step, inputs held over 0.1 s,
-    # against plant_fmus.reference.solve_reference (DOP853 1e-11); measured 6.0e-7 (internal step 0.01; 1.5e-7 at 0.005: second order, from the held-input kinks and the vanishing delay)
+    # against tests.support.dde_oracle.solve_reference (DOP853 1e-11); measured 6.0e-7 (internal step 0.01; 1.5e-7 at 0.005: second order, from the held-input kinks and the vanishing delay)
     err = default_delay_accuracy(open_fmu, issue5_plant_fmu("manipulator"), MANIPULATOR, [0.5, 0.0], 40.0, lambda s: [math.sin(s)])
     assert err < 1e-6

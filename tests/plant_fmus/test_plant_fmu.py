@@ -16,8 +16,8 @@ import pytest
 
 from plant_fmus.build import load_slave_class
 from plant_fmus.cstr import CSTR
-from plant_fmus.fmi_build import validate_fmu
-from plant_fmus.reference import held_inputs, solve_reference
+from fmu_controller.fmi_build import validate_fmu
+from tests.support.dde_oracle import held_inputs, solve_reference
 
 OK, DISCARD = 0, 2
 STATUS_WARNING, STATUS_ERROR = 1, 3
@@ -297,7 +297,7 @@ def test_runaway_state_is_reported(cstr_fmu, open_fmu):
 
 
 def test_cli_build_plant(tmp_path, capsys):
-    from fmu_controller.cli import main
+    from hinf_cosim.cli import main
 
     out = tmp_path / "cstr_da.fmu"
     assert main(["build-plant", "cstr", "-o", str(out), "--param", "Da=0.08", "--param", "tau1=0", "--json"]) == 0
@@ -318,7 +318,7 @@ def test_cli_build_plant(tmp_path, capsys):
     (["build-plant", "cstr", "--param", "lam=-1"], "parameter lam: expected a value > 0"),
 ])
 def test_cli_build_plant_bad_input(tmp_path, capsys, argv, message):
-    from fmu_controller.cli import main
+    from hinf_cosim.cli import main
 
     assert main(argv + ["-o", str(tmp_path / "x.fmu")]) == 2
     err = capsys.readouterr().err
@@ -419,7 +419,7 @@ def test_two_builds_with_different_parameters_load_side_by_side(cstr_fmu, open_f
 
 
 def test_cli_list_params_json(capsys):
-    from fmu_controller.cli import main
+    from hinf_cosim.cli import main
 
     assert main(["build-plant", "cstr", "--list-params", "--json", "--param", "Da=0.08"]) == 0
     rows = {r["name"]: r for r in json.loads(capsys.readouterr().out)["parameters"]}

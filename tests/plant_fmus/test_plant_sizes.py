@@ -7,9 +7,9 @@ import json
 import numpy as np
 import pytest
 
-from fmu_controller.cli import main
+from hinf_cosim.cli import main
 from plant_fmus.chua_network import make_chua_network
-from plant_fmus.errors import InputError
+from fmu_controller.errors import InputError
 from plant_fmus.plants import default_size, get_plant, size_option
 
 

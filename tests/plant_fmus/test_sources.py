@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 from fmpy import read_model_description
 
-from fmu_controller.cli import main
-from plant_fmus.errors import InputError
-from plant_fmus.fmi_build import validate_fmu
+from hinf_cosim.cli import main
+from fmu_controller.errors import InputError
+from fmu_controller.fmi_build import validate_fmu
 from plant_fmus.sources import SourceKind, SourceSpec, build_source, parse_source_params
 
 

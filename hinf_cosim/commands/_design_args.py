@@ -10,7 +10,7 @@ from typing import Any, Mapping
 
 from fmu_controller.problem import TrackingProblem, load_problem
 from fmu_controller.synthesis import SolveOptions, Solver
-from plant_fmus.errors import InputError
+from fmu_controller.errors import InputError
 
 #: Values that start with a minus sign and continue like numbers (a gain row such as
 #: "-142.49,-157.08") are option *values*, not options; argparse's default only accepts

@@ -9,7 +9,8 @@ from pathlib import Path
 
 from orchestrator import Algorithm, FmuCallError, ProgressBar, SystemFileError, load_system, run_system
 
-EXIT_OK, EXIT_FMU_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
+from hinf_cosim.exit_codes import ExitCode
+
 
 _HELP = """\
 Step the FMUs of a system file together (FMI 2.0 co-simulation through fmpy),
@@ -93,27 +94,27 @@ def run(args: argparse.Namespace) -> int:
         )
     except SystemFileError as exc:
         print(f"hinf-cosim run: error: {exc}", file=sys.stderr)
-        return EXIT_BAD_INPUT
+        return ExitCode.BAD_INPUT
     progress = ProgressBar(sys.stderr)
     try:
         report = run_system(spec, args.output, timing=args.timing, progress=progress, plots=not args.no_plots)
     except SystemFileError as exc:
         print(f"hinf-cosim run: error: {exc}", file=sys.stderr)
-        return EXIT_BAD_INPUT
+        return ExitCode.BAD_INPUT
     except FmuCallError as exc:
         report = getattr(exc, "report", None)
         print(f"hinf-cosim run: {exc}", file=sys.stderr)
         if report is not None:
             _print_report(report, args, sys.stderr)
-        return EXIT_FMU_FAILED
+        return ExitCode.FAILED
     except KeyboardInterrupt as exc:
         report = getattr(exc, "report", None)
         print("hinf-cosim run: interrupted", file=sys.stderr)
         if report is not None:
             _print_report(report, args, sys.stderr)
-        return EXIT_INTERRUPTED
+        return ExitCode.INTERRUPTED
     _print_report(report, args, sys.stdout)
-    return EXIT_OK
+    return ExitCode.OK
 
 
 def _print_report(report, args: argparse.Namespace, stream) -> None:

@@ -8,7 +8,8 @@ from pathlib import Path
 
 from fmu_controller.controller_file import load_controller
 from fmu_controller.controller_fmu import controller_variable_names, export_controller
-from plant_fmus.errors import InputError
+from fmu_controller.errors import InputError
+from hinf_cosim.exit_codes import ExitCode
 
 _HELP = """\
 Build an FMI 2.0 co-simulation FMU (Python-backed, pythonfmu) from a controller
@@ -54,4 +55,4 @@ def run(args: argparse.Namespace) -> int:
     else:
         print(f"wrote {path}: inputs {', '.join(names['x'] + names['r'] + names['y'])}; "
               f"outputs {', '.join(names['u'] + names['yr'] + names['e'] + names['xr'])}")
-    return 0
+    return ExitCode.OK

@@ -226,11 +226,11 @@ def assert_state_round_trip(open_fmu, fmu: Path, definition: PlantDefinition, t_
 def default_delay_accuracy(open_fmu, fmu: Path, definition: PlantDefinition, x0: Sequence[float], t_end: float,
                            u_of_t, dt: float = 0.1) -> float:
     """Max |x_fmu - x_ref| at the FMU's DEFAULT settings (time-varying delay, default internal step)
-    against :func:`plant_fmus.reference.solve_reference` (DOP853 rtol 1e-11, breaking points, waveform
+    against :func:`tests.support.dde_oracle.solve_reference` (DOP853 rtol 1e-11, breaking points, waveform
     iteration where tau vanishes), inputs ``u_of_t`` and w = 0.01 sin 3t held over ``dt``."""
     import math
 
-    from plant_fmus.reference import held_inputs, solve_reference
+    from tests.support.dde_oracle import held_inputs, solve_reference
 
     t = np.round(np.arange(int(round(t_end / dt)) + 1) * dt, 12)
     U = held_inputs(t, u_of_t)

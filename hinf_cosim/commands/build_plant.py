@@ -8,8 +8,9 @@ import math
 from pathlib import Path
 
 from plant_fmus.build import build_plant
-from plant_fmus.errors import InputError
+from fmu_controller.errors import InputError
 from plant_fmus.plants import SIZED, default_size, get_plant, plant_names, size_option
+from hinf_cosim.exit_codes import ExitCode
 
 _HELP = """\
 Build a plant FMU: the plant's TRUE nonlinear delay differential equation,
@@ -99,7 +100,7 @@ def run(args: argparse.Namespace) -> int:
         else:
             for r in rows:
                 print(f"{r['name']:16s} {r['value']:<12g} {r['unit']:8s} {r['description']}")
-        return 0
+        return ExitCode.OK
     output = args.output if args.output is not None else Path(f"{definition.name}.fmu")
     path = build_plant(definition.name, output, params, size=size)
     model = definition.unified_model(values)
@@ -122,4 +123,4 @@ def run(args: argparse.Namespace) -> int:
     else:
         print(f"wrote {path}: plant {definition.name} (n={definition.n}, d={model.d:g}, mu={model.mu:g}); "
               f"inputs {', '.join(summary['inputs'])}; outputs {', '.join(summary['outputs'])}")
-    return 0
+    return ExitCode.OK

@@ -8,7 +8,7 @@ before doing any work.  Imports pythonfmu only.
 
 from pythonfmu import Fmi2Causality, Fmi2Slave, Real
 
-BUILD_CONFIG = {}  # replaced at build time by plant_fmus.fmi_build.render_script
+BUILD_CONFIG = {}  # replaced at build time by fmu_controller.fmi_build.render_script
 
 
 class NullSlave(Fmi2Slave):

@@ -8,14 +8,15 @@ import re
 
 import numpy as np
 
-from fmu_controller.commands._design_args import (
+from hinf_cosim.commands._design_args import (
     _fmt_num, accept_negative_values, add_design_arguments, load_with_overrides, print_human, print_json,
     require_output_ok, solve_options,
 )
 from fmu_controller.controller_file import load_controller, save_controller
 from fmu_controller.problem import TrackingProblem
 from fmu_controller.synthesis import CertifyOptions, certification_to_controller_spec, certify
-from plant_fmus.errors import InputError
+from fmu_controller.errors import InputError
+from hinf_cosim.exit_codes import ExitCode
 
 log = logging.getLogger(__name__)
 
@@ -128,4 +129,4 @@ def run(args: argparse.Namespace) -> int:
                 *([("wrote", written)] if written else []),
             ],
         )
-    return 0 if result.certified else 1
+    return ExitCode.OK if result.certified else ExitCode.FAILED

@@ -51,7 +51,7 @@ from pathlib import Path
 from typing import Any, Mapping, Sequence
 from xml.etree import ElementTree as ET
 
-from plant_fmus.errors import BuildError, InputError
+from fmu_controller.errors import BuildError, InputError
 
 __all__ = [
     "Variability",
@@ -534,7 +534,7 @@ def null_fmu_spec(n_inputs: int = 1, n_outputs: int = 1) -> FmuBuildSpec:
 
     if n_inputs < 0 or n_outputs < 0:
         raise InputError(f"null FMU: expected non-negative sizes, got {n_inputs} inputs and {n_outputs} outputs")
-    template = resources.files("plant_fmus.runtime").joinpath("null_slave.py").read_text(encoding="utf-8")
+    template = resources.files("fmu_controller.runtime").joinpath("null_slave.py").read_text(encoding="utf-8")
     return FmuBuildSpec(
         script=render_script(template, {"n_inputs": int(n_inputs), "n_outputs": int(n_outputs)}),
         dependencies={f"out_{i + 1}": () for i in range(n_outputs)},

@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 
 from plant_fmus.sources import DEFAULTS, SourceKind, SourceSpec, build_source, parse_source_params
+from hinf_cosim.exit_codes import ExitCode
 
 
 def _defaults_text() -> str:
@@ -62,4 +63,4 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps({"fmu": str(path), "kind": kind.value, "parameters": params}))
     else:
         print(f"wrote {path}: {kind.value} source, output y, parameters {params}")
-    return 0
+    return ExitCode.OK

@@ -268,7 +268,7 @@ def _system_text(plant: str, n: int, m: int, s: int, l: int, problem: TrackingPr
     logged += ["ref.y"] + ([f"noise{k}.y" for k in range(1, s + 1)] if noise else [])
     T = problem.design.T
     lines = [
-        f"# Closed loop of the {plant} plant (written by fmu_controller.plant_demo).",
+        f"# Closed loop of the {plant} plant (written by hinf_cosim.plant_demo).",
         f"# {comment}",
         "connections = [" + ",\n               ".join(f'"{c}"' for c in conns) + "]",
         "log = [" + ", ".join(f'"{v}"' for v in logged) + "]",
@@ -380,7 +380,7 @@ def build_plant_loop(plant: str, out_dir: str | Path, options: PlantDemoOptions 
 
     problem_file = out / PROBLEM_FILE
     problem_file.write_text(problem_toml(problem, f"Tracking problem of the {plant} demo "
-                                                  f"(fmu_controller.plant_demo.plant_problem)."), encoding="utf-8")
+                                                  f"(hinf_cosim.plant_demo.plant_problem)."), encoding="utf-8")
     controller_file = save_controller(spec, out / CONTROLLER_FILE)
     export_controller(spec, out / "controller.fmu")
     build_plant(plant, out / "plant.fmu", size=options.size)

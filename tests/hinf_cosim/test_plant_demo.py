@@ -1,4 +1,4 @@
-"""fmu_controller.plant_demo: one plant's closed loop end to end, the gallery writer, the problem data.
+"""hinf_cosim.plant_demo: one plant's closed loop end to end, the gallery writer, the problem data.
 
 The closed loop runs once per module (the manipulator, 10 s at the scenario's
 10 ms step, Theorem 1 at the design gamma: about 1 s of synthesis and FMU
@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from fmu_controller.errors import InputError
-from fmu_controller.plant_demo import (
+from hinf_cosim.plant_demo import (
     Certification,
     PlantDemoOptions,
     demo_plants,
@@ -163,7 +163,7 @@ def test_overrides_and_bad_input(tmp_path):
 
 def test_cli_demo_plant(tmp_path, capsys):
     """``hinf-cosim demo --plant NAME`` dispatches to run_plant_demo and prints its row with --json."""
-    from fmu_controller.cli import main
+    from hinf_cosim.cli import main
 
     out = tmp_path / "demo"
     assert main(["demo", "--plant", "manipulator", "--fast", "--stop", "2", "-o", str(out), "--json"]) == 0
@@ -181,7 +181,7 @@ def test_cli_demo_plant(tmp_path, capsys):
     (["demo", "--nodes", "2"], "expected only together with --plant"),
 ])
 def test_cli_demo_plant_bad_input(argv, message, tmp_path, capsys, monkeypatch):
-    from fmu_controller.cli import main
+    from hinf_cosim.cli import main
 
     monkeypatch.chdir(tmp_path)
     assert main(argv) == 2

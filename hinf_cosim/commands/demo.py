@@ -8,7 +8,8 @@ import logging
 import sys
 from pathlib import Path
 
-from fmu_controller.demo import DemoOptions, run_demo
+from hinf_cosim.demo import DemoOptions, run_demo
+from hinf_cosim.exit_codes import ExitCode
 
 _HELP = """\
 Reproduce section 4 of the paper: for k = 8 and k = 15 synthesise the
@@ -35,7 +36,7 @@ exit codes: 0 done and every controller certified, 1 a run failed or a
 controller was not certified, 2 bad arguments.
 
 With --plant NAME it runs instead the closed loop of one registered plant
-(fmu_controller.plant_demo.run_plant_demo): problem from the plant definition
+(hinf_cosim.plant_demo.run_plant_demo): problem from the plant definition
 and its scenario, synthesis (Theorem 2, EVP unless the scenario fixes gamma),
 Theorem 1 certification, controller / plant / source FMUs, system.toml and
 the co-simulation, all in OUTDIR (default ./hinf-cosim-demo-NAME), plus
@@ -78,7 +79,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from plant_fmus.errors import InputError
+    from fmu_controller.errors import InputError
 
     if args.plant is not None:
         return _run_plant(args)
@@ -114,12 +115,12 @@ def run(args: argparse.Namespace) -> int:
             print(f"runs that did not complete: {', '.join(failed)}")
         if uncertified:
             print(f"controllers not certified: {', '.join(uncertified)}")
-    return 0 if report.ok else 1
+    return ExitCode.OK if report.ok else ExitCode.FAILED
 
 
 def _run_plant(args: argparse.Namespace) -> int:
-    """``--plant NAME``: one registered plant's closed loop (fmu_controller.plant_demo)."""
-    from fmu_controller.plant_demo import Certification, PlantDemoOptions, run_plant_demo, write_gallery
+    """``--plant NAME``: one registered plant's closed loop (hinf_cosim.plant_demo)."""
+    from hinf_cosim.plant_demo import Certification, PlantDemoOptions, run_plant_demo, write_gallery
     from orchestrator import FmuCallError
 
     options = PlantDemoOptions(
@@ -133,7 +134,7 @@ def _run_plant(args: argparse.Namespace) -> int:
         result = run_plant_demo(args.plant, out, options)
     except FmuCallError as exc:
         print(f"hinf-cosim demo: {exc} (results so far in {out})", file=sys.stderr)
-        return 1
+        return ExitCode.FAILED
     write_gallery([result], out)
     if args.json:
         print(json.dumps(result.to_dict(), indent=2))
@@ -143,4 +144,4 @@ def _run_plant(args: argparse.Namespace) -> int:
               f"({result.certification.value}); RMS e {result.rms_e:.4g}, energy ratio {ratio}; "
               f"synthesis {result.synthesis_s:.2f} s, simulation {result.simulation_s:.2f} s")
         print(f"wrote {out} (rerun with: hinf-cosim run {result.system_file} -o OUTDIR)")
-    return 0
+    return ExitCode.OK

@@ -16,7 +16,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from plant_fmus.errors import DimensionError, InputError
+from fmu_controller.errors import DimensionError, InputError
 
 #: Matrices of eq. (1), in the paper's order.
 MATRIX_NAMES = ("A", "Ad", "Bp", "Bu", "Bw", "Cq", "Cqd", "Dp", "Du", "Dw", "Cy", "Dyu", "Dyw")

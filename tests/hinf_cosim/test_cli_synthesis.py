@@ -10,9 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fmu_controller import cli
+from hinf_cosim import cli
 from fmu_controller.controller_file import load_controller
-from tests.fmu_controller.conftest import CSTR_TOML, PAPER_K8, ROOT, cstr_mapping
+from tests.support.problems import CSTR_TOML, PAPER_K8, ROOT, cstr_mapping
 
 PAPER_GAINS = "-142.4924 -157.075 581.1610 17.8439"
 JSON_KEYS = ("status", "certified", "gamma", "gamma_certified", "margin", "K1", "K2", "k", "method", "solver",
@@ -26,7 +26,7 @@ def run_cli(capsys, *argv):
 
 
 def run_subprocess(*argv):
-    return subprocess.run([sys.executable, "-m", "fmu_controller", *map(str, argv)], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "hinf_cosim", *map(str, argv)], capture_output=True, text=True,
                           cwd=ROOT, timeout=300)
 
 

@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from fmu_controller.cli import main
+from hinf_cosim.cli import main
 from orchestrator import read_csv
 
 RUNS = [f"k{k}-{g}-{r}" for k in (8, 15) for g in ("designed", "optimal", "paper") for r in ("sine", "staircase")]

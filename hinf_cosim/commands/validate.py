@@ -6,8 +6,9 @@ import argparse
 import json
 from pathlib import Path
 
-from plant_fmus.errors import InputError
-from plant_fmus.fmi_build import validate_fmu
+from fmu_controller.errors import InputError
+from fmu_controller.fmi_build import validate_fmu
+from hinf_cosim.exit_codes import ExitCode
 
 _HELP = """\
 Check FMUs: fmpy's validator (XML schema, variable names, ModelStructure,
@@ -49,4 +50,4 @@ def run(args: argparse.Namespace) -> int:
                     print(f"  - {problem}")
             else:
                 print(f"{name}: ok")
-    return 1 if any(report.values()) else 0
+    return ExitCode.FAILED if any(report.values()) else ExitCode.OK

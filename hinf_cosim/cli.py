@@ -1,6 +1,6 @@
 """``hinf-cosim``: the command line, a thin layer of subcommands over the library.
 
-Each subcommand lives in its own module under :mod:`fmu_controller.commands`
+Each subcommand lives in its own module under :mod:`hinf_cosim.commands`
 and exposes ``register(subparsers)``, which adds its parser and sets
 ``func(args) -> int`` as the default.  This module is the composition root: the
 only place that wires the method, the plant FMUs and the orchestrator together.
@@ -18,12 +18,9 @@ import os
 import sys
 from typing import Sequence
 
-from plant_fmus.errors import HinfCosimError, InputError
+from fmu_controller.errors import HinfCosimError, InputError
+from hinf_cosim.exit_codes import ExitCode
 
-EXIT_OK = 0
-EXIT_FAILED = 1
-EXIT_BAD_INPUT = 2
-EXIT_INTERRUPTED = 130
 
 #: Subcommand modules, in the order ``--help`` lists them.
 COMMAND_MODULES: tuple[str, ...] = (
@@ -64,7 +61,7 @@ class _Parser(argparse.ArgumentParser):
 
     def error(self, message: str) -> None:  # type: ignore[override]
         self.print_usage(sys.stderr)
-        self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message}\n")
+        self.exit(ExitCode.BAD_INPUT, f"{self.prog}: error: {message}\n")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -76,7 +73,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
     for name in COMMAND_MODULES:
-        importlib.import_module(f"fmu_controller.commands.{name}").register(sub)
+        importlib.import_module(f"hinf_cosim.commands.{name}").register(sub)
     return parser
 
 
@@ -90,18 +87,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         return int(args.func(args))
     except InputError as exc:
         print(f"hinf-cosim {args.command}: error: {exc}", file=sys.stderr)
-        return EXIT_BAD_INPUT
+        return ExitCode.BAD_INPUT
     except HinfCosimError as exc:
         print(f"hinf-cosim {args.command}: {exc}", file=sys.stderr)
-        return EXIT_FAILED
+        return ExitCode.FAILED
     except KeyboardInterrupt:
         print(f"hinf-cosim {args.command}: interrupted", file=sys.stderr)
-        return EXIT_INTERRUPTED
+        return ExitCode.INTERRUPTED
     except BrokenPipeError:
         # The reader of stdout went away (e.g. `... --json | head`): not an error of ours.
         # Point stdout at devnull so the interpreter's final flush does not fail again.
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-        return EXIT_OK
+        return ExitCode.OK
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -36,7 +36,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from plant_fmus.definition import DelayProfile, PlantDefinition, fmi_name
-from plant_fmus.errors import HinfCosimError, InputError
+from fmu_controller.errors import HinfCosimError, InputError
 
 __all__ = ["ReferenceSolution", "ReferenceSolverError", "solve_reference", "held_inputs"]
 

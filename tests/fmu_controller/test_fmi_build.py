@@ -1,4 +1,4 @@
-"""plant_fmus.fmi_build: FMUs that are clean as built, with true dependencies and unique module names."""
+"""fmu_controller.fmi_build: FMUs that are clean as built, with true dependencies and unique module names."""
 
 from __future__ import annotations
 
@@ -13,8 +13,8 @@ import pytest
 from fmpy import read_model_description
 from fmpy.validation import validate_fmu as fmpy_validate
 
-from plant_fmus.errors import BuildError, InputError
-from plant_fmus.fmi_build import (
+from fmu_controller.errors import BuildError, InputError
+from fmu_controller.fmi_build import (
     UNIQUE_MODULE_RE,
     FmuBuildSpec,
     Variability,

@@ -5,11 +5,12 @@ from __future__ import annotations
 import argparse
 import logging
 
-from fmu_controller.commands._design_args import (
+from hinf_cosim.commands._design_args import (
     _fmt_num, add_design_arguments, load_with_overrides, print_human, print_json, require_output_ok, solve_options,
 )
 from fmu_controller.controller_file import save_controller
 from fmu_controller.synthesis import Method, SynthesisOptions, synthesize
+from hinf_cosim.exit_codes import ExitCode
 
 log = logging.getLogger(__name__)
 
@@ -80,4 +81,4 @@ def run(args: argparse.Namespace) -> int:
                 *([("wrote", written)] if written else []),
             ],
         )
-    return 0 if result.certified else 1
+    return ExitCode.OK if result.certified else ExitCode.FAILED
