@@ -35,15 +35,10 @@ from pathlib import Path
 from orchestrator import Master, load_system
 
 
-def build_loop(work: Path, stop: float, step: float) -> Path:
-    from hinf_cosim.demo import LoopOptions, build_cstr_loop, paper_controller
-
-    return build_cstr_loop(work / "cstr", paper_controller(8), LoopOptions(stop=stop, step=step, transient=min(5.0, stop / 2)))
-
-
 def build_floor(work: Path, stop: float, step: float) -> Path:
     """The CSTR wiring with do-nothing FMUs of the same input/output counts."""
     from fmu_controller.fmi_build import build_fmu, null_fmu_spec
+    from orchestrator import Connection, FmuEntry, Simulation, SystemSpec, system_to_toml
 
     d = work / "floor"
     d.mkdir()
@@ -54,12 +49,13 @@ def build_floor(work: Path, stop: float, step: float) -> Path:
         "plant.out_1 -> ctrl.in_1", "plant.out_2 -> ctrl.in_2", "plant.out_3 -> ctrl.in_3", "ref.out_1 -> ctrl.in_4",
         "ctrl.out_1 -> plant.in_1", "noise.out_1 -> plant.in_2",
     ]
-    text = "connections = [" + ", ".join(f'"{c}"' for c in connections) + "]\n"
-    text += f"[simulation]\nstop = {stop!r}\nstep = {step!r}\n"
-    for name in sizes:
-        text += f'[fmus.{name}]\npath = "{name}.fmu"\n'
+    spec = SystemSpec(
+        fmus=tuple(FmuEntry(name, Path(f"{name}.fmu")) for name in sizes),
+        connections=tuple(Connection.parse(c, "floor") for c in connections),
+        simulation=Simulation(stop=stop, step=step),
+    )
     path = d / "system.toml"
-    path.write_text(text)
+    path.write_text(system_to_toml(spec), encoding="utf-8")
     return path
 
 
@@ -146,6 +142,8 @@ def accuracy(work: Path, stop: float = 10.0, steps=(0.01, 0.005, 0.002, 0.001, 0
 def main(argv: list[str] | None = None) -> int:
     import logging
 
+    from hinf_cosim.demo import LoopOptions, build_cstr_loop, paper_controller
+
     logging.basicConfig(level=logging.ERROR)  # the plant's one-off region warning is not news here
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--stop", type=float, default=40.0)
@@ -172,7 +170,8 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory(prefix="hinf-cosim-bench-") as tmp:
         work = Path(tmp)
         t0 = time.perf_counter()
-        system = build_loop(work, args.stop, args.step)
+        system = build_cstr_loop(work / "cstr", paper_controller(8),
+                                 LoopOptions(stop=args.stop, step=args.step, transient=min(5.0, args.stop / 2)))
         floor = build_floor(work, args.stop, args.step)
         build_s = time.perf_counter() - t0
 

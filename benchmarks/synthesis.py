@@ -15,11 +15,27 @@ of LMI (17), ``m`` the number of scalar unknowns.  Run::
 
     python benchmarks/synthesis.py                 # n = 2 5 10 20; slow modes up to n = 10
     python benchmarks/synthesis.py --n 20 --slow-max-n 20 --modes dense default
+
+``--load`` (issue 11): the Theorem 2 EVP alone (minimum gamma, no
+re-certification) with the project's native solver and with cvxpy + CVXOPT,
+cvxpy + Clarabel and cvxpy + SDPA (the ``bench`` extra), first on the machine
+as it is ("quiet") and then with one busy-loop process per available CPU
+started by the benchmark ("load"), in the same run.  Each solve runs in a
+fresh child process (a timeout kills it); the time is the wall time of posing
+and solving inside the child, and every point returned is re-checked with the
+project's numpy check (``lmi.check_point``: "cert" is whether every LMI holds,
+"margin" its equilibrated margin).  The load average is printed before and
+after each phase::
+
+    python benchmarks/synthesis.py --load                      # n = 5 10 20 30
+    python benchmarks/synthesis.py --load --n 10 --repeat 3 --timeout 120
 """
 
 from __future__ import annotations
 
 import argparse
+import multiprocessing as mp
+import os
 import sys
 import time
 from pathlib import Path
@@ -71,7 +87,7 @@ def _pipeline(problem: TrackingProblem, mode: str) -> dict:
     options = SynthesisOptions(optimal=True, solve=solve)
     t0 = time.perf_counter()
     if mode == "dense":
-        with mock.patch.object(sdp, "formulation_structured", side_effect=TypeError("benchmark: dense path")):
+        with mock.patch("fmu_controller.sdp.native.formulation_structured", sdp.formulation_data):  # probed data
             res = synthesize(problem, options)
     else:
         res = synthesize(problem, options)
@@ -81,6 +97,142 @@ def _pipeline(problem: TrackingProblem, mode: str) -> dict:
     return {"gamma": res.gamma or float("nan"), "build": d.build_s, "solve": d.solve_s, "check": d.check_s,
             "design": total - recert, "recert": recert, "total": total, "margin": res.margin,
             "certified": res.certified, "solves": len(d.attempts)}
+
+
+#: --load: the solvers compared, in the order of the table (``native`` is the project's; the others via cvxpy).
+LOAD_SOLVERS = ("native", "CVXOPT", "CLARABEL", "SDPA")
+#: --load: the EVP's bound on every unknown, as ``synthesize()`` poses it (``SynthesisOptions.evp_bound``).
+#: Without it CVXOPT fails at n = 5; with it SDPA fails ("step length is too short") and CVXOPT at n = 10,
+#: so a cvxpy solver that fails is run again without the bound (the time counts both attempts).
+EVP_BOUND = 1e6
+
+
+def _evp_child(n: int, seed: int, solver: str, conn) -> None:
+    """In a fresh process: pose and solve the Theorem 2 EVP of ``random_problem(n, seed)``; send the row back."""
+    import logging
+    import warnings
+
+    logging.basicConfig(level=logging.ERROR)
+    from fmu_controller import lmi
+    from fmu_controller.augmented import augment
+    from fmu_controller.solver import Solver, _pose, load_backend, solve_formulation
+
+    load_backend()
+    form = lmi.theorem2(augment(random_problem(n, seed=seed)))
+    row: dict = {"status": "?", "gamma": float("nan"), "cert": False, "margin": float("nan"), "threads": ""}
+    t0 = time.perf_counter()
+    if solver == "native":
+        from fmu_controller.sdp.threads import _blas_controller, choose_threads
+
+        out = solve_formulation(form, Solver.NATIVE, evp_bound=EVP_BOUND)
+        wall = time.perf_counter() - t0
+        values, g, row["status"] = dict(out.values), out.g, out.raw_status
+        counts = [lib.num_threads for lib in _blas_controller().lib_controllers]
+        m = 5 * (n + 2) * (n + 3) // 2 + max(1, n // 2) + (n + 2) + 1
+        row["threads"] = str(choose_threads(m, max(counts) if counts else None))
+    else:
+        import cvxpy as cp
+
+        for bound in (EVP_BOUND, float("inf")):  # as synthesize() poses it; then without the box
+            prob, cvars, gv, _tau, _margin = _pose(form, None, 1e-7, True, bound)
+            try:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    prob.solve(solver=solver, verbose=False)
+                row["status"] += f"{prob.status}"
+                break
+            except cp.error.SolverError:
+                row["status"] += f"failed (bound {bound:g}); "
+        row["status"] = row["status"].lstrip("?")
+        wall = time.perf_counter() - t0
+        values = {k: v.value for k, v in cvars.items()} if gv.value is not None else {}
+        g = float(gv.value) if gv.value is not None else None
+        if any(v is None for v in values.values()):
+            values, g = {}, None
+    row["wall"] = wall
+    if values and g is not None and g > 0:
+        chk = lmi.check_point(form, values, g)
+        row.update(gamma=float(np.sqrt(g)), cert=bool(chk.holds), margin=float(chk.margin))
+    conn.send(row)
+    conn.close()
+
+
+def _run_child(n: int, seed: int, solver: str, timeout: float) -> dict:
+    """:func:`_evp_child` in a spawned process, killed after ``timeout`` s (then status ``timeout``)."""
+    ctx = mp.get_context("spawn")
+    parent, child = ctx.Pipe(duplex=False)
+    proc = ctx.Process(target=_evp_child, args=(n, seed, solver, child), daemon=True)
+    proc.start()
+    child.close()
+    t0 = time.perf_counter()
+    try:
+        if parent.poll(timeout):
+            return parent.recv()
+        return {"status": f"timeout {timeout:.0f} s", "wall": time.perf_counter() - t0, "gamma": float("nan"),
+                "cert": False, "margin": float("nan"), "threads": ""}
+    except EOFError:
+        return {"status": f"crashed ({proc.exitcode})", "wall": time.perf_counter() - t0, "gamma": float("nan"),
+                "cert": False, "margin": float("nan"), "threads": ""}
+    finally:
+        if proc.is_alive():
+            proc.kill()
+        proc.join()
+
+
+def _busy() -> None:  # pragma: no cover - runs in the load processes
+    """A CPU-bound competitor: a pure-Python busy loop."""
+    x = 0
+    while True:
+        x = (x * 1103515245 + 12345) & 0x7FFFFFFF
+
+
+def _available_cpus() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not Linux
+        return os.cpu_count() or 1
+
+
+def _load_avg() -> str:
+    return " ".join(f"{v:.2f}" for v in os.getloadavg())
+
+
+def _load_main(args) -> int:
+    """``--load``: the EVP per n and solver, quiet then under one busy process per CPU, in one run."""
+    ncpu = _available_cpus()
+    print(f"# {time.strftime('%Y-%m-%d %H:%M:%S %Z')}  cpus available {ncpu}  load average {_load_avg()}")
+    print(f"{'n':>3} {'m':>5} {'phase':>5} {'solver':>8} {'thr':>3} {'wall s':>8} {'gamma':>10} {'cert':>5} "
+          f"{'margin':>9}  status", flush=True)
+    busy: list = []
+    ctx = mp.get_context("spawn")
+    try:
+        for n in args.n:
+            m = 5 * (n + 2) * (n + 3) // 2 + max(1, n // 2) + (n + 2) + 1
+            for phase in ("quiet", "load"):
+                if phase == "load":
+                    busy = [ctx.Process(target=_busy, daemon=True) for _ in range(ncpu)]
+                    for p in busy:
+                        p.start()
+                    time.sleep(1.0)  # let the competitors reach the run queue
+                print(f"#   n = {n} {phase}: load average before {_load_avg()}", flush=True)
+                for solver in args.solvers:
+                    for _ in range(args.repeat):
+                        r = _run_child(n, args.seed, solver, args.timeout)
+                        print(f"{n:>3} {m:>5} {phase:>5} {solver.lower():>8} {r['threads']:>3} {r['wall']:>8.2f} "
+                              f"{r['gamma']:>10.5g} {r['cert']!s:>5} {r['margin']:>9.2e}  {r['status']}",
+                              flush=True)
+                print(f"#   n = {n} {phase}: load average after  {_load_avg()}", flush=True)
+                for p in busy:
+                    p.kill()
+                for p in busy:
+                    p.join()
+                busy = []
+    finally:
+        for p in busy:
+            p.kill()
+            p.join()
+    print(f"# done {time.strftime('%H:%M:%S')}  load average {_load_avg()}")
+    return 0
 
 
 def main(argv=None) -> int:
@@ -97,7 +249,18 @@ def main(argv=None) -> int:
                          "dense: native solver with the dense Schur complement; default: synthesize() as shipped")
     ap.add_argument("--slow-max-n", type=int, default=10,
                     help="run naive / clarabel / dense only up to this n (default 10; larger ones take minutes)")
+    ap.add_argument("--load", action="store_true",
+                    help="the EVP alone with the native solver, CVXOPT, Clarabel and SDPA, quiet and then with one "
+                         "busy process per CPU (default n = 5 10 20 30)")
+    ap.add_argument("--solvers", nargs="+", default=list(LOAD_SOLVERS), choices=list(LOAD_SOLVERS),
+                    help="--load: the solvers (default all)")
+    ap.add_argument("--repeat", type=int, default=1, help="--load: solves per solver and phase (default 1)")
+    ap.add_argument("--timeout", type=float, default=120.0, help="--load: seconds per solve before it is killed")
     args = ap.parse_args(argv)
+    if args.load:
+        if argv is None and "--n" not in sys.argv:
+            args.n = [5, 10, 20, 30]
+        return _load_main(args)
     logging.basicConfig(level=logging.ERROR)
     load_backend()
     print(f"{'n':>3} {'p':>4} {'m':>5} {'mode':>8} {'gamma':>9} {'build s':>8} {'solve s':>8} {'check s':>8} "

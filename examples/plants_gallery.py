@@ -13,7 +13,10 @@ Usage::
 
 Writes ``OUT/<plant>/`` (FMUs, system.toml, results, tracking.png) and
 ``OUT/gallery.md`` / ``OUT/gallery.json``.  The static system files
-``examples/<plant>_system.toml`` point at the FMUs under ``examples/build/<plant>/``.
+``examples/<plant>_system.toml`` point at the FMUs under ``examples/build/<plant>/``;
+they are generated (``python -m hinf_cosim.examples write``) with the certified
+gamma of ``examples/gallery/gallery.json``: after a new gallery run, copy
+``examples/build/gallery.json`` there and regenerate them.
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ import logging
 import sys
 from pathlib import Path
 
+from hinf_cosim.examples import GALLERY_PLANTS
 from hinf_cosim.plant_demo import (
     Certification,
     PlantDemoOptions,
@@ -35,7 +39,7 @@ from hinf_cosim.plant_demo import (
     write_gallery,
 )
 
-PLANTS = ("manipulator", "chua", "chua_network", "grn")
+PLANTS = GALLERY_PLANTS  # manipulator, chua, chua_network, grn
 
 
 def build_closed_loop(plant: str, out_dir: str | Path, *, stop: float | None = None, fast: bool = False,

@@ -20,9 +20,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fmu_controller.problem import TrackingProblem
 from fmu_controller.errors import DimensionError
 from fmu_controller.model import UnifiedModel
+from fmu_controller.problem import TrackingProblem
 
 __all__ = ["AugmentedSystem", "augment", "fold_delays", "effective_plant", "closed_loop"]
 

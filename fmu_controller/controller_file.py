@@ -5,31 +5,43 @@ FMU later: the gains ``K1``, ``K2``, the reference model ``Ar``, ``Br``, ``Cr``,
 the problem it was designed for, ``gamma``, ``k`` and the certificate::
 
     {
-      "format": "hinf-cosim-controller", "version": 1,
+      "format": "hinf-cosim-controller", "version": 2,
       "K1": [[...]], "K2": [[...]],
       "reference": {"Ar": [[...]], "Br": [[...]], "Cr": [[...]]},
       "gamma": 0.826, "k": 8.0,
       "problem": {"plant": {...}, "reference": {...}, "design": {...}},
-      "certificate": {... the JSON of the synthesis/certification result ...}
+      "certificate": {"status": ..., "certified": ..., "method": ..., "gamma": ..., "gamma_certified": ...,
+                      "margin": ..., "k": ..., "optimal": ..., "solver": ..., ... details ...}  (or null)
     }
+
+Version 2 types the certificate (:class:`fmu_controller.certificate.Certificate`)
+and validates every entry on load.  Version 1 (and a file without
+``"version"``) is the earlier layout, with the certificate an untyped object:
+it is still read, its certificate typed when it has the fields and dropped
+(no certificate) when it is empty.
 """
 
 from __future__ import annotations
 
 import json
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 
+from fmu_controller.certificate import Certificate
 from fmu_controller.errors import DimensionError, InputError
 from fmu_controller.model import as_matrix
 
 FORMAT = "hinf-cosim-controller"
-VERSION = 1
+VERSION = 2
+#: Versions :func:`load_controller` reads (1: the untyped certificate of earlier files).
+READABLE_VERSIONS = (1, 2)
+_KEYS = ("format", "version", "K1", "K2", "reference", "gamma", "k", "problem", "certificate")
 
-__all__ = ["ControllerSpec", "load_controller", "save_controller", "FORMAT", "VERSION"]
+__all__ = ["ControllerSpec", "load_controller", "save_controller", "FORMAT", "VERSION", "READABLE_VERSIONS"]
 
 
 @dataclass(frozen=True)
@@ -44,15 +56,21 @@ class ControllerSpec:
     gamma: float | None = None
     k: float | None = None
     problem: Mapping[str, Any] = field(default_factory=dict)
-    certificate: Mapping[str, Any] = field(default_factory=dict)
+    certificate: Certificate | None = None
+
+    @property
+    def certified(self) -> bool:
+        """True when the file carries a certificate that says so."""
+        return self.certificate is not None and self.certificate.certified
 
     def __post_init__(self) -> None:
-        m, n = self.K1.shape
+        m, _n = self.K1.shape  # unpacked: K1 must be 2-D
         nr = self.Ar.shape[0]
         if self.Ar.shape != (nr, nr):
             raise DimensionError(f"Ar: expected a square matrix, got {self.Ar.shape[0]}x{self.Ar.shape[1]}")
         if self.K2.shape != (m, nr):
-            raise DimensionError(f"K2: expected shape {m}x{nr} (m x r, as K1 rows and Ar), got {self.K2.shape[0]}x{self.K2.shape[1]}")
+            raise DimensionError(f"K2: expected shape {m}x{nr} (m x r, as K1 rows and Ar), "
+                                 f"got {self.K2.shape[0]}x{self.K2.shape[1]}")
         if self.Br.shape[0] != nr:
             raise DimensionError(f"Br: expected {nr} rows (as Ar), got {self.Br.shape[0]}")
         if self.Cr.shape[1] != nr:
@@ -93,7 +111,7 @@ class ControllerSpec:
             "gamma": self.gamma,
             "k": self.k,
             "problem": dict(self.problem),
-            "certificate": dict(self.certificate),
+            "certificate": None if self.certificate is None else self.certificate.to_dict(),
         }
 
 
@@ -104,40 +122,101 @@ def save_controller(spec: ControllerSpec, path: str | Path) -> Path:
     return path
 
 
+def _describe(value: Any) -> str:
+    kind = "null" if value is None else type(value).__name__
+    text = repr(value)
+    return f"{kind} {text if len(text) <= 40 else text[:37] + '...'}"
+
+
+def _optional_number(data: Mapping[str, Any], key: str, where: str) -> float | None:
+    value = data.get(key)
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value) or value <= 0:
+        raise InputError(f"{where}{key}: expected a finite number > 0 or null, got {_describe(value)}")
+    return float(value)
+
+
+def _table(data: Mapping[str, Any], key: str, where: str) -> Mapping[str, Any]:
+    value = data[key]
+    if not isinstance(value, dict):
+        raise InputError(f"{where}{key}: expected an object, got {_describe(value)}")
+    return value
+
+
 def load_controller(path: str | Path) -> ControllerSpec:
-    """Read and validate a controller file.
+    """Read and validate a controller file (versions 1 and 2, see the module docstring).
 
     Raises
     ------
     InputError
-        If the file is missing, not JSON, not a controller file, or malformed.
+        If the file is missing, not JSON, not a controller file, of an unknown
+        version, or any entry is missing or of the wrong type (the message
+        names the entry, what was expected and what was found).
     """
     path = Path(path)
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError as exc:
         raise InputError(f"{path}: controller file not found") from exc
+    except IsADirectoryError as exc:
+        raise InputError(f"{path}: expected a controller file, got a directory") from exc
+    except UnicodeDecodeError as exc:
+        raise InputError(f"{path}: expected a UTF-8 JSON controller file, got bytes that are not UTF-8") from exc
+    except RecursionError as exc:
+        raise InputError(f"{path}: JSON nested too deeply for a controller file") from exc
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read controller file ({exc.strerror})") from exc
     except json.JSONDecodeError as exc:
         raise InputError(f"{path}: not valid JSON ({exc})") from exc
     if not isinstance(data, dict) or data.get("format") != FORMAT:
         raise InputError(f"{path}: expected a controller file with \"format\": \"{FORMAT}\"")
-    if data.get("version") != VERSION:
-        raise InputError(f"{path}: expected controller file version {VERSION}, got {data.get('version')!r}")
+    where = f"{path}: "
+    version = data.get("version", 1)
+    if isinstance(version, bool) or version not in READABLE_VERSIONS:
+        raise InputError(f"{where}version: expected one of {', '.join(map(str, READABLE_VERSIONS))} "
+                         f"(controller file versions this hinf-cosim reads), got {_describe(version)}")
+    if version >= 2:
+        unknown = sorted(set(data) - set(_KEYS))
+        if unknown:
+            raise InputError(f"{where}{unknown[0]}: unknown entry; expected only {', '.join(_KEYS)}")
     try:
-        ref = data["reference"]
+        ref = _table(data, "reference", where)
+        for key in ("Ar", "Br", "Cr"):
+            if key not in ref:
+                raise InputError(f"{where}reference.{key}: missing; the reference model needs Ar, Br, Cr")
+        problem = data.get("problem") or {}
+        if not isinstance(problem, dict):
+            raise InputError(f"{where}problem: expected an object, got {_describe(problem)}")
         spec = ControllerSpec(
-            K1=as_matrix(data["K1"], "K1", where=f"{path}: "),
-            K2=as_matrix(data["K2"], "K2", where=f"{path}: "),
-            Ar=as_matrix(ref["Ar"], "Ar", where=f"{path}: reference."),
-            Br=as_matrix(ref["Br"], "Br", where=f"{path}: reference."),
-            Cr=as_matrix(ref["Cr"], "Cr", where=f"{path}: reference."),
-            gamma=None if data.get("gamma") is None else float(data["gamma"]),
-            k=None if data.get("k") is None else float(data["k"]),
-            problem=data.get("problem") or {},
-            certificate=data.get("certificate") or {},
+            K1=as_matrix(data["K1"], "K1", where=where),
+            K2=as_matrix(data["K2"], "K2", where=where),
+            Ar=as_matrix(ref["Ar"], "Ar", where=f"{where}reference."),
+            Br=as_matrix(ref["Br"], "Br", where=f"{where}reference."),
+            Cr=as_matrix(ref["Cr"], "Cr", where=f"{where}reference."),
+            gamma=_optional_number(data, "gamma", where),
+            k=_optional_number(data, "k", where),
+            problem=problem,
+            certificate=_certificate(data, version, where),
         )
     except KeyError as exc:
-        raise InputError(f"{path}: missing entry {exc.args[0]!r}") from exc
+        raise InputError(f"{where}{exc.args[0]}: missing; a controller file needs K1, K2, reference") from exc
     except DimensionError as exc:
-        raise InputError(f"{path}: {exc}") from exc
+        raise InputError(f"{where}{exc}") from exc
     return spec
+
+
+def _certificate(data: Mapping[str, Any], version: int, where: str) -> Certificate | None:
+    cert = data.get("certificate")
+    if version == 1:
+        # The untyped layout: typed when it has the fields, dropped when empty or partial.
+        if not cert:
+            return None
+        if not isinstance(cert, dict):
+            raise InputError(f"{where}certificate: expected an object, got {_describe(cert)}")
+        if not all(key in cert for key in ("status", "certified", "method", "k")):
+            return None
+        cert = {"gamma": None, "gamma_certified": None, "margin": None, "optimal": False, "solver": None, **cert}
+    elif cert is None:
+        return None
+    return Certificate.from_mapping(cert, where=f"{where}certificate.")

@@ -1,7 +1,8 @@
 """Export a controller (gains + reference model) as an FMI 2.0 co-simulation FMU.
 
 The FMU runs ``fmu_controller/runtime/controller_slave.py`` (pythonfmu and
-the standard library only, so it also runs in native hosts; see its docstring).  Its variables, with FMI structured names:
+the standard library only, so it also runs in native hosts; see its docstring).
+Its variables, with FMI structured names:
 
 =================  =========  ==================================================
 name               causality  meaning
@@ -23,15 +24,15 @@ The reference model is advanced exactly over each step for the held input
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from importlib import resources
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 
 from fmu_controller.controller_file import ControllerSpec
 from fmu_controller.errors import DimensionError, InputError
-from fmu_controller.fmi_build import FmuBuildSpec, build_fmu, render_script
+from fmu_controller.fmi_build import DefaultExperiment, FmuBuildSpec, build_fmu, render_script
 
 __all__ = ["export_controller", "controller_build_spec", "controller_variable_names"]
 
@@ -92,8 +93,19 @@ def controller_build_spec(spec: ControllerSpec, xr0: Sequence[float] | None = No
             f"H-infinity tracking controller u = K1 x + K2 xr (n = {spec.n}, m = {spec.m}, "
             f"reference order {spec.nr}, p = {spec.p}, l = {spec.l}{gamma}{k}), "
             "reference model xr' = Ar xr + Br r, yr = Cr xr integrated exactly for r held over each step"
+            + _certificate_note(spec)
         ),
+        default_experiment=DefaultExperiment(),
     )
+
+
+def _certificate_note(spec: ControllerSpec) -> str:
+    """The FMU description's last clause: what the controller file's certificate says."""
+    if spec.certificate is None:
+        return "; NOT CERTIFIED: the controller file carries no certificate"
+    if not spec.certificate.certified:
+        return f"; NOT CERTIFIED: {spec.certificate.summary()}"
+    return f"; {spec.certificate.summary()}"
 
 
 def export_controller(spec: ControllerSpec, output: str | Path, *, xr0: Sequence[float] | None = None) -> Path:

@@ -13,9 +13,11 @@ importers see the truth:
   the attribute, which means "depends on every input" and makes importers see
   algebraic loops that are not there.
 * ``ModelStructure/InitialUnknowns`` lists the outputs that are calculated
-  during initialisation, as FMI 2.0 (and fmpy's validator) require.  Their
-  ``dependencies`` are left out (= "may depend on every known"), which is
-  always true, unless the caller states them.
+  during initialisation, as FMI 2.0 (and fmpy's validator) require, with
+  their ``dependencies``: the caller's, else the output's direct inputs and
+  the parameters (left out, they would mean "every input", a loop for an
+  importer that orders the initialisation).
+* A ``DefaultExperiment`` is declared when the caller gives one.
 * Integer, Boolean and String variables get a legal variability (pythonfmu
   leaves it at the default ``continuous``, which is only legal for Reals).
 * Units (with a ``UnitDefinitions`` section), variable descriptions and the
@@ -45,16 +47,18 @@ import shutil
 import sys
 import tempfile
 import zipfile
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from enum import Enum
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any
 from xml.etree import ElementTree as ET
 
 from fmu_controller.errors import BuildError, InputError
 
 __all__ = [
     "Variability",
+    "DefaultExperiment",
     "FmuBuildSpec",
     "build_fmu",
     "validate_fmu",
@@ -86,6 +90,24 @@ class Variability(Enum):
 
 
 @dataclass(frozen=True)
+class DefaultExperiment:
+    """The ``DefaultExperiment`` an FMU declares (default: the paper's 40 s at a 1 ms step)."""
+
+    start_time: float = 0.0
+    stop_time: float = 40.0
+    step_size: float = 0.001
+
+    def __post_init__(self) -> None:
+        for name in ("start_time", "stop_time", "step_size"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise InputError(f"default experiment {name}: expected a finite number, got {value!r}")
+        if self.stop_time < self.start_time or self.step_size <= 0:
+            raise InputError(f"default experiment: expected start <= stop and a step > 0, got start "
+                             f"{self.start_time!r}, stop {self.stop_time!r}, step {self.step_size!r}")
+
+
+@dataclass(frozen=True)
 class FmuBuildSpec:
     """What :func:`build_fmu` needs to build one FMU.
 
@@ -111,13 +133,17 @@ class FmuBuildSpec:
     initial_dependencies
         Output name -> names of the knowns (inputs, ``initial="exact"``
         variables) it depends on during initialisation.  Outputs not given
-        declare no ``dependencies`` in ``InitialUnknowns`` (= all knowns).
+        declare the inputs of ``dependencies`` and every parameter with an
+        exact start value (true, if not minimal: never "all inputs", which an
+        importer ordering the initialisation sees as a loop).
     resources
         Extra data files copied to ``resources/``.  Python files are refused:
         they would be imported by module name into the interpreter all
         Python-backed FMUs share and collide with other FMUs' helpers.
     can_get_and_set_state, can_serialize_state
         The ``CoSimulation`` capability flags; the script must honour them.
+    default_experiment
+        A ``DefaultExperiment`` to declare when the script sets none.
     """
 
     script: str | Path
@@ -130,6 +156,7 @@ class FmuBuildSpec:
     resources: tuple[Path, ...] = ()
     can_get_and_set_state: bool = True
     can_serialize_state: bool = True
+    default_experiment: DefaultExperiment | None = None
 
     def source(self) -> str:
         """The script text."""
@@ -291,6 +318,26 @@ def build_fmu(spec: FmuBuildSpec, output: str | Path, *, validate: bool = True) 
     return output
 
 
+def _require_installed_pythonfmu() -> None:
+    """Refuse to build with a copy of pythonfmu that has no wrapper binaries.
+
+    Every Python-backed FMU carries pythonfmu's Python sources in ``resources/``
+    (without the binaries), and pythonfmu's wrapper puts an instantiated FMU's
+    ``resources/`` on ``sys.path``.  A process that inherits such a path (a worker
+    spawned by a host that had loaded an FMU) can import that copy; building with it
+    would write an FMU with no binary at all.
+    """
+    import pythonfmu.builder
+
+    binaries = Path(pythonfmu.builder.__file__).parent / "resources" / "binaries"
+    if not any(binaries.rglob("*.so")) and not any(binaries.rglob("*.dll")) and not any(binaries.rglob("*.dylib")):
+        raise BuildError(
+            f"pythonfmu was imported from {Path(pythonfmu.builder.__file__).parent}, which has no wrapper binaries "
+            "(expected the installed pythonfmu package; this looks like the copy inside an extracted FMU's "
+            "resources/ that reached sys.path)"
+        )
+
+
 def _run_pythonfmu(script_path: Path, dest: Path, spec: FmuBuildSpec, module: str) -> dict[str, str]:
     """Call pythonfmu, then undo its side effects on ``sys.path`` / ``sys.modules``.
 
@@ -306,9 +353,12 @@ def _run_pythonfmu(script_path: Path, dest: Path, spec: FmuBuildSpec, module: st
     from pythonfmu.builder import FmuBuilder
     from pythonfmu.variables import Real
 
+    _require_installed_pythonfmu()
     saved_path = list(sys.path)
     try:
         mod_spec = importlib.util.spec_from_file_location(module, script_path)
+        if mod_spec is None or mod_spec.loader is None:
+            raise BuildError(f"the slave script {script_path.name} cannot be imported (no module spec or loader)")
         mod = importlib.util.module_from_spec(mod_spec)
         mod_spec.loader.exec_module(mod)
         instance = getattr(mod, find_slave_class(script_path.read_text(encoding="utf-8")))(
@@ -322,7 +372,9 @@ def _run_pythonfmu(script_path: Path, dest: Path, spec: FmuBuildSpec, module: st
     except BuildError:
         raise
     except Exception as exc:
-        raise BuildError(f"the slave script {script_path.name} fails to instantiate: {type(exc).__name__}: {exc}") from exc
+        raise BuildError(
+            f"the slave script {script_path.name} fails to instantiate: {type(exc).__name__}: {exc}"
+        ) from exc
     finally:
         sys.path[:] = saved_path
     try:
@@ -368,7 +420,9 @@ def _rewrite_model_description(xml: bytes, spec: FmuBuildSpec, starts: Mapping[s
     def _known(names: Any, what: str) -> None:
         unknown = sorted(set(names) - set(by_name))
         if unknown:
-            raise BuildError(f"{what}: no variable named {', '.join(unknown)} in the script (it has {', '.join(by_name)})")
+            raise BuildError(
+                f"{what}: no variable named {', '.join(unknown)} in the script (it has {', '.join(by_name)})"
+            )
 
     _known(spec.units, "units")
     _known(spec.descriptions, "descriptions")
@@ -386,12 +440,12 @@ def _rewrite_model_description(xml: bytes, spec: FmuBuildSpec, starts: Mapping[s
         elif sv.get("variability", "continuous") == "continuous" and (causality == "parameter" or type_name != "Real"):
             # FMI 2.0: parameters are fixed or tunable; only Reals may be continuous.
             sv.set("variability", "fixed" if causality == "parameter" else "discrete")
-        if type_name == "Real" and type_el.get("start") is not None and name in starts:
+        if type_el is not None and type_name == "Real" and type_el.get("start") is not None and name in starts:
             type_el.set("start", starts[name])
         if name in spec.descriptions:
             sv.set("description", spec.descriptions[name])
         if name in spec.units:
-            if type_name != "Real":
+            if type_el is None or type_name != "Real":
                 raise BuildError(f"units: variable {name} is {type_name}, only Real variables carry units")
             type_el.set("unit", spec.units[name])
 
@@ -425,16 +479,31 @@ def _rewrite_model_description(xml: bytes, spec: FmuBuildSpec, starts: Mapping[s
             )
     exact_knowns = inputs | {n for n, sv in by_name.items() if sv.get("initial", _default_initial(sv)) == "exact"}
     initial_unknowns = [
-        name for name in outputs if by_name[name].get("initial", _default_initial(by_name[name])) in ("approx", "calculated")
+        name for name in outputs
+        if by_name[name].get("initial", _default_initial(by_name[name])) in ("approx", "calculated")
     ]
     _known(spec.initial_dependencies, "initial_dependencies")
     if initial_unknowns:
         init_el = ET.SubElement(structure, "InitialUnknowns")
+        exact_parameters = [n for n, sv in by_name.items() if sv.get("causality") == "parameter"
+                            and sv.get("initial", _default_initial(sv)) == "exact"]
         for name in initial_unknowns:
             attrs = {"index": str(index[name])}
             if name in spec.initial_dependencies:
-                attrs["dependencies"] = _deps(spec.initial_dependencies[name], name, exact_knowns, "inputs or exact start values")
+                attrs["dependencies"] = _deps(spec.initial_dependencies[name], name, exact_knowns,
+                                              "inputs or exact start values")
+            else:  # its direct inputs and the parameters: true, and no invented initialisation loop
+                attrs["dependencies"] = _deps(list(spec.dependencies[name]) + exact_parameters, name, exact_knowns,
+                                              "inputs or exact start values")
             ET.SubElement(init_el, "Unknown", attrs)
+
+    if spec.default_experiment is not None and root.find("DefaultExperiment") is None:
+        exp = spec.default_experiment
+        exp_el = ET.Element("DefaultExperiment", startTime=repr(float(exp.start_time)),
+                            stopTime=repr(float(exp.stop_time)), stepSize=repr(float(exp.step_size)))
+        # Schema order: ..., LogCategories, DefaultExperiment, VendorAnnotations, ModelVariables
+        anchor = root.find("VendorAnnotations")
+        root.insert(list(root).index(anchor if anchor is not None else variables), exp_el)
 
     if spec.units:
         for old in root.findall("UnitDefinitions"):
@@ -475,20 +544,30 @@ def validate_fmu(path: str | Path, *, project_checks: bool = True) -> list[str]:
       "depends on every input" and invents algebraic loops);
     * a pythonfmu FMU's ``slavemodule.txt`` names a script that exists, whose
       slave class the C wrapper can find, under a module name unique to its
-      content (a generic name collides with other Python-backed FMUs).
+      content (a generic name collides with other Python-backed FMUs);
+    * a native (C) FMU ships the sources it declares, needs only libc and
+      libm, and loads in a process without Python
+      (:func:`fmu_controller.native.check.native_problems`).
     """
     path = Path(path)
     if not path.exists():
         return [f"{path}: no such file"]
+    if path.is_file() and not zipfile.is_zipfile(path):
+        return [f"{path}: not an FMU: expected a zip archive (FMI 2.0, section 2.3)"]
     from fmpy.validation import validate_fmu as fmpy_validate
 
-    problems = list(fmpy_validate(str(path)))
+    try:
+        problems = list(fmpy_validate(str(path)))
+    except (zipfile.BadZipFile, KeyError, ET.ParseError, OSError) as exc:
+        return [f"{path}: cannot read the FMU archive: {exc}"]
     if not project_checks or not path.is_file():
         return problems
     try:
         with zipfile.ZipFile(path) as z:
+            problems += unsafe_member_names(z.namelist())
             names = set(z.namelist())
             root = ET.fromstring(z.read("modelDescription.xml"))
+            problems += platform_binary_problems(root, names)
             scalars = root.findall("ModelVariables/ScalarVariable")
             for unknown in root.findall("ModelStructure/Outputs/Unknown"):
                 if unknown.get("dependencies") is None:
@@ -519,9 +598,47 @@ def validate_fmu(path: str | Path, *, project_checks: bool = True) -> list[str]:
                 )
                 if helpers:
                     problems.append(f"Extra Python modules {helpers} may collide with other FMUs' modules.")
+        # Native (C) FMUs: sources present, libc/libm only, loads in a process without Python.
+        from fmu_controller.native.check import native_problems
+
+        problems += native_problems(path)
     except (zipfile.BadZipFile, KeyError, ET.ParseError) as exc:
         problems.append(f"{path}: cannot read the FMU archive: {exc}")
     return problems
+
+
+def unsafe_member_names(names: list[str]) -> list[str]:
+    """Zip members that would land outside the extraction directory: absolute paths or ``..`` components."""
+    bad = []
+    for name in names:
+        parts = name.replace("\\", "/").split("/")
+        if name.startswith(("/", "\\")) or re.match(r"^[A-Za-z]:", name) or ".." in parts:
+            bad.append(name)
+    if not bad:
+        return []
+    return [f"Archive members {bad[:5]}{' ...' if len(bad) > 5 else ''} have absolute paths or '..' "
+            "components; extracting them would write outside the FMU's directory."]
+
+
+def platform_binary_problems(root: ET.Element, names: set[str]) -> list[str]:
+    """A Co-Simulation FMU without ``binaries/<this platform>/<modelIdentifier><ext>`` cannot run here.
+
+    The platform folder is FMI 2.0's name (``linux64``) or, for FMI 3.0, the platform tuple (``x86_64-linux``).
+    """
+    from fmpy import platform, platform_tuple, sharedLibraryExtension
+
+    cs = root.find("CoSimulation")
+    if cs is None:
+        return []  # fmpy's validator reports an FMU without a CoSimulation element
+    ident = cs.get("modelIdentifier", "")
+    folder = platform_tuple if root.get("fmiVersion", "").startswith("3") else platform
+    binary = f"binaries/{folder}/{ident}{sharedLibraryExtension}"
+    if binary in names:
+        return []
+    sources = any(n.startswith("sources/") and n.endswith(".c") for n in names)
+    shipped = sorted({n.split("/")[1] for n in names if n.startswith("binaries/") and n.count("/") >= 2})
+    return [f"No binary for this platform: {binary} is missing (binaries for: {', '.join(shipped) or 'none'}"
+            f"{'; sources are shipped, an importer would have to compile them' if sources else ''})."]
 
 
 def null_fmu_spec(n_inputs: int = 1, n_outputs: int = 1) -> FmuBuildSpec:
@@ -538,5 +655,6 @@ def null_fmu_spec(n_inputs: int = 1, n_outputs: int = 1) -> FmuBuildSpec:
     return FmuBuildSpec(
         script=render_script(template, {"n_inputs": int(n_inputs), "n_outputs": int(n_outputs)}),
         dependencies={f"out_{i + 1}": () for i in range(n_outputs)},
-        description=f"Does nothing ({n_inputs} inputs, {n_outputs} outputs): the per-call cost floor of a pythonfmu FMU",
+        description=(f"Does nothing ({n_inputs} inputs, {n_outputs} outputs): "
+                     "the per-call cost floor of a pythonfmu FMU"),
     )

@@ -18,9 +18,10 @@ With ``mu >= 1`` the term ``-(1 - mu) Q2`` is positive semidefinite, so ``Q2``
 
 from __future__ import annotations
 
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from enum import Enum
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -28,7 +29,7 @@ from fmu_controller.augmented import AugmentedSystem
 
 __all__ = [
     "VarKind", "VarSpec", "Formulation", "LMICheck", "PointCheck",
-    "theorem1", "theorem2", "corollary1", "evaluate", "check_point", "uses_Q2",
+    "theorem1", "theorem2", "corollary1", "evaluate", "check_point", "equilibrate", "roundoff_threshold", "uses_Q2",
 ]
 
 
@@ -267,51 +268,113 @@ def block_sizes(blocks: list[list[Any]]) -> tuple[list[int], list[int]]:
     return rows, cols
 
 
-def assemble_numeric(blocks: list[list[Any]]) -> np.ndarray:
-    """``np.block`` with ``None`` as zero blocks of the right size."""
+def assemble_numeric(blocks: list[list[Any]], dtype: Any = float) -> np.ndarray:
+    """``np.block`` with ``None`` as zero blocks of the right size (entries as ``dtype``)."""
     rows, cols = block_sizes(blocks)
     return np.block(
-        [[np.zeros((rows[i], cols[j])) if b is None else np.asarray(b, dtype=float) for j, b in enumerate(r)]
+        [[np.zeros((rows[i], cols[j]), dtype=dtype) if b is None else np.asarray(b, dtype=dtype)
+          for j, b in enumerate(r)]
          for i, r in enumerate(blocks)]
     )
 
 
-def evaluate(form: Formulation, values: Mapping[str, np.ndarray], g: float) -> list[tuple[str, np.ndarray]]:
+def evaluate(form: Formulation, values: Mapping[str, np.ndarray], g: float, *,
+             dtype: Any = float) -> list[tuple[str, np.ndarray]]:
     """Every constraint of ``form`` as a numeric symmetric matrix ``F_i`` (must be ``< 0``) at the point ``values``.
 
-    Includes ``-Z`` for each positive definite variable ``Z``.
+    Includes ``-Z`` for each positive definite variable ``Z``.  ``dtype``: the
+    arithmetic the matrices are formed in (:func:`check_point` uses
+    ``np.longdouble``).
     """
     numeric = {}
     for spec in form.variables:
-        val = np.asarray(values[spec.name], dtype=float)
+        val = np.asarray(values[spec.name], dtype=float).astype(dtype)
         if spec.kind is VarKind.DIAG_PD:
             val = np.diag(val) if val.ndim == 1 else val
         numeric[spec.name] = val
-    out = [(name, assemble_numeric(blocks)) for name, blocks in form.build(numeric, float(g))]
+    g_num = np.asarray(g, dtype=float).astype(dtype)[()]
+    out = [(name, assemble_numeric(blocks, dtype)) for name, blocks in form.build(numeric, g_num)]
     for spec in form.variables:
         if spec.kind in (VarKind.SYM_PD, VarKind.DIAG_PD):
             out.append((f"{spec.name} > 0", -numeric[spec.name]))
     return [(name, 0.5 * (F + F.T)) for name, F in out]
 
 
+#: Safety factor of the eigenvalue round-off bound (LAPACK's backward error is a modest multiple of size * eps).
+ROUNDOFF_FACTOR = 10.0
+
+
+def roundoff_threshold(size: int) -> float:
+    """Round-off level of ``lambda_max`` for an equilibrated ``size x size`` constraint.
+
+    After equilibration (unit diagonal, :func:`equilibrate`) a negative
+    definite matrix has ``||F||_2 <= trace(-F) = size``, and the symmetric
+    eigensolver's backward error is at most about ``size * eps * ||F||_2``.
+    The bound ``ROUNDOFF_FACTOR * size^2 * eps`` therefore depends on the size
+    alone -- not on the data, the variables or gamma -- which is what makes
+    the check monotone in gamma (see :class:`PointCheck`).
+    """
+    return ROUNDOFF_FACTOR * size * size * float(np.finfo(float).eps)
+
+
+def equilibrate(F: np.ndarray) -> np.ndarray:
+    """``D F D`` with ``D = diag(|F_ii|^(-1/2))`` (1 where ``F_ii = 0``).
+
+    A congruence: ``F < 0`` iff ``D F D < 0``.
+    """
+    d = np.abs(np.diagonal(F))
+    scale = np.ones_like(d)
+    pos = d > 0
+    scale[pos] = 1.0 / np.sqrt(d[pos])
+    return F * scale[:, None] * scale[None, :]
+
+
 @dataclass(frozen=True)
 class LMICheck:
-    """Largest eigenvalue of one constraint ``F_i < 0`` at a point."""
+    """Largest eigenvalue of one constraint ``F_i < 0`` at a point.
+
+    ``lambda_max`` is that of ``F_i`` itself; ``lambda_max_equilibrated`` that
+    of ``D F_i D`` (unit diagonal, :func:`equilibrate`), which decides.
+    """
 
     name: str
     size: int
     lambda_max: float
     asymmetry: float
+    lambda_max_equilibrated: float = float("inf")
+
+    @property
+    def holds(self) -> bool:
+        """``-lambda_max(D F D)`` clears the round-off level of its size."""
+        return bool(np.isfinite(self.lambda_max_equilibrated)
+                    and -self.lambda_max_equilibrated > roundoff_threshold(self.size))
 
 
 @dataclass(frozen=True)
 class PointCheck:
     """The numerical re-evaluation of every LMI of a formulation at a returned point.
 
-    ``margin = min_i(-lambda_max(F_i)) / scale`` with ``scale = max(1, max ||Z||_2)``
-    over the decision variables: a margin relative to the size of the
-    variables.  ``holds`` requires a margin above ``min_margin`` and above the
-    round-off level of the eigenvalue computation.
+    Each constraint ``F_i`` is formed in extended precision
+    (``np.longdouble``), equilibrated by the congruence ``D F_i D`` with
+    ``D = diag(|F_ii|^(-1/2))`` (so that its diagonal is -1 where ``F_i`` is
+    negative definite), rounded to double and handed to the symmetric
+    eigensolver.  A congruence preserves negative definiteness, so
+    ``F_i < 0`` iff ``D F_i D < 0``; and after it the round-off of the
+    eigenvalues no longer depends on how large the data, the variables or
+    ``gamma^2`` are (:func:`roundoff_threshold`).
+
+    ``margin = min_i(-lambda_max(D F_i D))``: dimensionless, at most 1 (the
+    diagonal is -1), positive when every constraint is negative definite.
+    ``holds`` requires every ``-lambda_max(D F_i D)`` above its round-off level
+    and the margin above ``min_margin``.
+
+    Monotone in gamma: ``g = gamma^2`` enters only as the block ``-g I``; with
+    ``D`` scaling that block to ``-I`` a larger ``g`` only shrinks its coupling
+    to the other blocks, which never raises ``lambda_max`` (for symmetric
+    ``A``, ``C``, ``lambda_max([A, tC; tC', -I])`` is non-decreasing in
+    ``t >= 0``).  So a point that holds at ``gamma`` holds at every larger
+    level.  ``scale`` (the largest variable norm, at least 1) is reported for
+    information.
     """
 
     checks: tuple[LMICheck, ...]
@@ -322,8 +385,8 @@ class PointCheck:
 
     @property
     def holds(self) -> bool:
-        """True when every constraint is negative definite with a positive relative margin."""
-        return bool(np.isfinite(self.margin) and self.margin > self.min_margin and self.margin * self.scale > self.roundoff)
+        """True when every constraint is negative definite beyond round-off and the margin exceeds ``min_margin``."""
+        return bool(np.isfinite(self.margin) and self.margin > self.min_margin and all(c.holds for c in self.checks))
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -334,21 +397,35 @@ class PointCheck:
         }
 
 
-def check_point(form: Formulation, values: Mapping[str, np.ndarray], g: float, *, min_margin: float = 0.0) -> PointCheck:
-    """Re-evaluate every LMI of ``form`` at ``values`` with numpy and compute the relative margin."""
-    mats = evaluate(form, values, g)
+def check_point(form: Formulation, values: Mapping[str, np.ndarray], g: float, *,
+                min_margin: float = 0.0) -> PointCheck:
+    """Re-evaluate every LMI of ``form`` at ``values`` with numpy and compute the equilibrated margin.
+
+    See :class:`PointCheck` for what is computed and why it is sound.
+    """
     checks = []
-    roundoff = 0.0
+    try:
+        mats = evaluate(form, values, g, dtype=np.longdouble)
+    except (FloatingPointError, OverflowError):
+        mats = []
     for name, F in mats:
         if not np.all(np.isfinite(F)):
             checks.append(LMICheck(name, F.shape[0], float("inf"), float("inf")))
             continue
-        lam = np.linalg.eigvalsh(F)
-        checks.append(LMICheck(name, F.shape[0], float(lam[-1]), 0.0))
-        # Backward error bound of the symmetric eigensolver, with a safety factor.
-        roundoff = max(roundoff, 10.0 * F.shape[0] * np.finfo(float).eps * float(np.max(np.abs(lam))))
+        with np.errstate(over="ignore", under="ignore", invalid="ignore"):
+            F64 = np.asarray(F, dtype=float)
+            Fe = np.asarray(equilibrate(F), dtype=float)
+        if not (np.all(np.isfinite(F64)) and np.all(np.isfinite(Fe))):
+            checks.append(LMICheck(name, F.shape[0], float("inf"), float("inf")))
+            continue
+        lam = float(np.linalg.eigvalsh(F64)[-1])
+        lam_e = float(np.linalg.eigvalsh(Fe)[-1])
+        checks.append(LMICheck(name, F.shape[0], lam, 0.0, lam_e))
+    if not checks:
+        return PointCheck((), float("inf"), float("-inf"), float("inf"), float(min_margin))
     norms = [np.linalg.norm(np.atleast_2d(np.asarray(values[s.name], dtype=float)), 2) for s in form.variables]
-    scale = max([1.0, *[float(x) for x in norms]])
-    worst = max(c.lambda_max for c in checks)
-    margin = -worst / scale if np.isfinite(worst) else float("-inf")
+    scale = max([1.0, *[float(x) for x in norms if np.isfinite(x)]])
+    worst = max(c.lambda_max_equilibrated for c in checks)
+    margin = -worst if np.isfinite(worst) else float("-inf")
+    roundoff = max(roundoff_threshold(c.size) for c in checks)
     return PointCheck(tuple(checks), scale, float(margin), float(roundoff), float(min_margin))

@@ -11,8 +11,9 @@ plant definition (``plant_fmus``) to the synthesis method (``fmu_controller``).
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 
@@ -22,6 +23,25 @@ from fmu_controller.errors import DimensionError, InputError
 MATRIX_NAMES = ("A", "Ad", "Bp", "Bu", "Bw", "Cq", "Cqd", "Dp", "Du", "Dw", "Cy", "Dyu", "Dyw")
 #: Matrices that may be omitted and then mean zeros of the right size.
 OPTIONAL_MATRICES = ("Ad", "Cqd", "Dp", "Du", "Dw", "Dyu", "Dyw")
+
+#: The supported magnitude of every number of a problem or controller (matrix entries, sector bounds,
+#: ``d``, ``mu``, ``k``, gains).  The LMIs are certified by a numerical check with a round-off guard
+#: relative to the largest entry of the data; beyond about 1e12 that guard (1e-16 times the data)
+#: swamps any margin a solver can resolve (tolerances about 1e-8), and near 1e300 products of
+#: entries overflow to inf inside the solvers.  Larger numbers are refused as bad input
+#: (docs/problem-files.md, "Supported range").  Checked where numbers come in (:func:`as_matrix`, the
+#: scalars of a mapping), not in the constructors: the exactly scaled copies the method makes internally
+#: (:mod:`fmu_controller.scaling`) may exceed it by powers of two.
+ENTRY_MAX = 1e12
+
+
+def check_magnitude(arr: np.ndarray, label: str) -> None:
+    """:class:`InputError` naming ``label`` if an entry of ``arr`` exceeds :data:`ENTRY_MAX` in magnitude."""
+    if arr.size and float(np.max(np.abs(arr))) > ENTRY_MAX:
+        flat = int(np.argmax(np.abs(arr)))
+        at = "" if arr.size == 1 else f" at {[int(i) + 1 for i in np.unravel_index(flat, arr.shape)]}"
+        raise InputError(f"{label}: expected |entries| <= {ENTRY_MAX:g} (the supported range: beyond it the "
+                         f"LMIs' round-off guard cannot certify anything), got {float(arr.flat[flat])!r}{at}")
 
 
 def as_matrix(value: Any, name: str, *, where: str = "") -> np.ndarray:
@@ -33,7 +53,7 @@ def as_matrix(value: Any, name: str, *, where: str = "") -> np.ndarray:
         If entries are not numbers, are not finite, or rows are ragged.
     """
     label = f"{where}{name}"
-    if isinstance(value, bool) or isinstance(value, str):
+    if isinstance(value, (bool, str)):
         raise InputError(f"{label}: expected a number or an array of rows of numbers, got {value!r}")
     if isinstance(value, (list, tuple)):
         for row in value:
@@ -56,6 +76,7 @@ def as_matrix(value: Any, name: str, *, where: str = "") -> np.ndarray:
         raise DimensionError(f"{label}: expected a 2-D array of rows, got {arr.ndim} dimensions")
     if not np.all(np.isfinite(arr)):
         raise InputError(f"{label}: expected finite entries, got {arr.tolist()}")
+    check_magnitude(arr, label)
     arr.setflags(write=False)
     return arr
 
@@ -154,11 +175,11 @@ class UnifiedModel:
     @property
     def is_delayed(self) -> bool:
         """True when a delayed term is present (``Ad`` or ``Cqd`` non-zero) and ``d > 0``."""
-        return self.d > 0 and (np.any(self.Ad != 0) or np.any(self.Cqd != 0))
+        return bool(self.d > 0 and (np.any(self.Ad != 0) or np.any(self.Cqd != 0)))
 
     # Construction --------------------------------------------------------
     @classmethod
-    def from_mapping(cls, data: Mapping[str, Any], *, where: str = "plant.") -> "UnifiedModel":
+    def from_mapping(cls, data: Mapping[str, Any], *, where: str = "plant.") -> UnifiedModel:
         """Build from a mapping with the paper's names (a TOML ``[plant]`` table).
 
         Optional matrices (``Ad``, ``Cqd``, ``Dp``, ``Du``, ``Dw``, ``Dyu``,
@@ -175,7 +196,9 @@ class UnifiedModel:
         n, m, s, L, l = (
             mats["A"].shape[0], mats["Bu"].shape[1], mats["Bw"].shape[1], mats["Bp"].shape[1], mats["Cy"].shape[0],
         )
-        zero_shapes = {"Ad": (n, n), "Cqd": (L, n), "Dp": (L, L), "Du": (L, m), "Dw": (L, s), "Dyu": (l, m), "Dyw": (l, s)}
+        zero_shapes = {
+            "Ad": (n, n), "Cqd": (L, n), "Dp": (L, L), "Du": (L, m), "Dw": (L, s), "Dyu": (l, m), "Dyw": (l, s),
+        }
         for name in OPTIONAL_MATRICES:
             mats.setdefault(name, np.zeros(zero_shapes[name]))
         h = as_matrix(data["H"], "H", where=where)
@@ -200,4 +223,5 @@ def _scalar(value: Any, name: str, where: str) -> float:
     val = float(value)
     if not np.isfinite(val):
         raise InputError(f"{where}{name}: expected a finite number, got {value!r}")
+    check_magnitude(np.array(val), f"{where}{name}")
     return val

@@ -12,17 +12,60 @@ See :func:`load_problem`.
 from __future__ import annotations
 
 import dataclasses
+import stat
 import tomllib
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 
 from fmu_controller.errors import DimensionError, InputError
-from fmu_controller.model import UnifiedModel, as_matrix, _scalar
+from fmu_controller.model import ENTRY_MAX, OPTIONAL_MATRICES, UnifiedModel, _scalar, as_matrix
 
-__all__ = ["ReferenceModel", "Design", "TrackingProblem", "load_problem", "problem_from_mapping"]
+__all__ = ["ReferenceModel", "Design", "TrackingProblem", "load_problem", "problem_from_mapping", "problem_to_toml"]
+__all__ += ["GAMMA_MIN", "GAMMA_MAX", "check_gamma", "K_MIN", "K_MAX", "check_k"]
+
+#: The supported range of attenuation levels.  ``g = gamma^2`` enters the LMIs as the block ``-g I``
+#: beside blocks of the size of the data; outside ``[1e-6, 1e6]`` (``g`` outside ``[1e-12, 1e12]``) the
+#: SDP solvers' tolerances (about 1e-8 relative) can no longer resolve it, and below about 1e-154
+#: ``gamma^2`` is not even representable.  Levels outside are refused as bad input; ``--optimal``
+#: searches inside.
+GAMMA_MIN = 1e-6
+GAMMA_MAX = 1e6
+
+
+def check_gamma(value: float, label: str) -> float:
+    """``value`` as a level in the supported range, or :class:`InputError` naming ``label``."""
+    if not np.isfinite(value) or value <= 0:
+        raise InputError(f"{label}: expected gamma > 0, got {value!r}")
+    if not GAMMA_MIN <= value <= GAMMA_MAX:
+        raise InputError(
+            f"{label}: expected a level in the supported range [{GAMMA_MIN:g}, {GAMMA_MAX:g}] "
+            f"(gamma^2 beside data of order one must stay resolvable in double precision), got {value!r}")
+    return float(value)
+
+
+#: The supported range of the scaling factor ``k`` of ``v = [w; r/k]``: both ``k`` and ``1/k`` enter the
+#: LMIs, so both stay within :data:`~fmu_controller.model.ENTRY_MAX`.
+K_MIN = 1.0 / ENTRY_MAX
+K_MAX = ENTRY_MAX
+
+
+def check_k(value: float, label: str) -> float:
+    """``value`` as a scaling factor in the supported range, or :class:`InputError` naming ``label``."""
+    if not np.isfinite(value) or value <= 0:
+        raise InputError(f"{label}: expected a scaling factor k > 0, got {value!r}")
+    if not K_MIN <= value <= K_MAX:
+        raise InputError(f"{label}: expected k in the supported range [{K_MIN:g}, {K_MAX:g}] (k and 1/k enter "
+                         f"the LMIs; beyond it their round-off guard cannot certify anything), got {value!r}")
+    return float(value)
+
+
+#: A problem file larger than this is refused before it is read (the largest shipped file is a few kB;
+#: a 60-state problem, already an hour-long synthesis, is about 240 kB).
+PROBLEM_FILE_MAX_BYTES = 16 * 1024 * 1024
 
 
 @dataclass(frozen=True)
@@ -76,11 +119,13 @@ class Design:
         if not np.allclose(self.T, self.T.T, rtol=1e-12, atol=1e-14):
             raise InputError(f"design.T: expected a symmetric matrix, got {self.T.tolist()}")
         if np.min(np.linalg.eigvalsh(self.T)) <= 0:
-            raise InputError(f"design.T: expected a positive definite matrix, got eigenvalues {np.linalg.eigvalsh(self.T).tolist()}")
+            raise InputError(
+                f"design.T: expected a positive definite matrix, got eigenvalues {np.linalg.eigvalsh(self.T).tolist()}"
+            )
         if not np.isfinite(self.k) or self.k <= 0:
             raise InputError(f"design.k: expected a scaling factor k > 0, got {self.k!r}")
-        if self.gamma is not None and (not np.isfinite(self.gamma) or self.gamma <= 0):
-            raise InputError(f"design.gamma: expected gamma > 0, got {self.gamma!r}")
+        if self.gamma is not None:
+            check_gamma(self.gamma, "design.gamma")
 
     def to_mapping(self) -> dict[str, Any]:
         out: dict[str, Any] = {"T": self.T.tolist(), "k": float(self.k)}
@@ -110,16 +155,19 @@ class TrackingProblem:
                 f"got {self.design.T.shape[0]}x{self.design.T.shape[1]}"
             )
 
-    def with_design(self, *, k: float | None = None, gamma: float | None = None, clear_gamma: bool = False) -> "TrackingProblem":
+    def with_design(
+        self, *, k: float | None = None, gamma: float | None = None, clear_gamma: bool = False
+    ) -> TrackingProblem:
         """Copy with ``k`` and/or ``gamma`` overridden (command-line values override the file's)."""
         design = self.design
         new_gamma = None if clear_gamma else (design.gamma if gamma is None else float(gamma))
-        new_k = design.k if k is None else float(k)
+        new_k = design.k if k is None else check_k(float(k), "k")
         return dataclasses.replace(self, design=Design(T=design.T, k=new_k, gamma=new_gamma))
 
     def to_mapping(self) -> dict[str, Any]:
         """Plain-data form, the same tables as a problem file."""
-        return {"plant": self.plant.to_mapping(), "reference": self.reference.to_mapping(), "design": self.design.to_mapping()}
+        return {"plant": self.plant.to_mapping(), "reference": self.reference.to_mapping(),
+                "design": self.design.to_mapping()}
 
 
 _TABLES = ("plant", "reference", "design")
@@ -141,6 +189,8 @@ def problem_from_mapping(data: Mapping[str, Any], *, name: str = "") -> Tracking
             raise InputError(f"[{table}]: missing table; a problem file needs [plant], [reference] and [design]")
         if not isinstance(data[table], Mapping):
             raise InputError(f"{table}: expected a table, got {data[table]!r}")
+    if "H" in data["plant"]:
+        _check_sector_bounds(data["plant"]["H"])
     plant = UnifiedModel.from_mapping(data["plant"], where="plant.")
 
     ref = data["reference"]
@@ -161,8 +211,25 @@ def problem_from_mapping(data: Mapping[str, Any], *, name: str = "") -> Tracking
             raise InputError(f"design.{key}: missing; it is required")
     T = as_matrix(des["T"], "T", where="design.")
     gamma = _scalar(des["gamma"], "gamma", "design.") if "gamma" in des else None
-    design = Design(T=T, k=_scalar(des["k"], "k", "design."), gamma=gamma)
+    design = Design(T=T, k=check_k(_scalar(des["k"], "k", "design."), "design.k"), gamma=gamma)
     return TrackingProblem(plant=plant, reference=reference, design=design, name=name)
+
+
+def _check_sector_bounds(value: Any) -> None:
+    """``H`` in a problem file: a flat list of positive numbers ``[h_1, ..., h_L]`` (or one number)."""
+    flat = isinstance(value, (list, tuple))
+    entries = list(value) if flat else [value]
+    if flat and not entries:
+        raise InputError("plant.H: expected a flat list of sector bounds [h_1, ..., h_L], got an empty list")
+    for i, h in enumerate(entries):
+        label = f"plant.H[{i + 1}]" if flat else "plant.H"
+        if isinstance(h, (list, tuple)):
+            raise InputError(
+                f"{label}: expected a number (H is a flat list of sector bounds h_i > 0), got the list {h!r}")
+        if isinstance(h, bool) or not isinstance(h, (int, float)):
+            raise InputError(f"{label}: expected a number h_i > 0, got {h!r}")
+        if not np.isfinite(h) or h <= 0:
+            raise InputError(f"{label}: expected a finite sector bound h_i > 0, got {h!r}")
 
 
 def load_problem(path: str | Path) -> TrackingProblem:
@@ -175,16 +242,87 @@ def load_problem(path: str | Path) -> TrackingProblem:
     """
     path = Path(path)
     try:
+        if not stat.S_ISREG(path.stat().st_mode):
+            kind = "a directory" if path.is_dir() else "something that is not a regular file (a device, FIFO or socket)"
+            raise InputError(f"{path}: expected a problem file (a regular TOML file), got {kind}")
+        if path.stat().st_size > PROBLEM_FILE_MAX_BYTES:
+            raise InputError(f"{path}: expected a problem file of at most {PROBLEM_FILE_MAX_BYTES} bytes, "
+                             f"got {path.stat().st_size}")
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError as exc:
         raise InputError(f"{path}: problem file not found") from exc
+    except UnicodeDecodeError as exc:
+        raise InputError(f"{path}: expected a UTF-8 TOML problem file, got bytes that are not UTF-8 "
+                         f"(at byte {exc.start})") from exc
     except OSError as exc:
         raise InputError(f"{path}: cannot read problem file ({exc.strerror})") from exc
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise InputError(f"{path}: not valid TOML ({exc})") from exc
+    except RecursionError as exc:
+        raise InputError(f"{path}: TOML nested too deeply for a problem file (expected arrays of rows)") from exc
     try:
         return problem_from_mapping(data, name=path.stem)
     except InputError as exc:
         raise InputError(f"{path}: {exc}") from exc
+
+
+# ----------------------------------------------------------------------------------------------
+# writing
+
+
+def _toml_number(value: float) -> str:
+    return repr(float(value) + 0.0)  # + 0.0: no "-0.0" in a file
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, np.ndarray):
+        value = value.tolist()
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    return _toml_number(value)
+
+
+def problem_to_toml(problem: TrackingProblem, *, header: str = "",
+                    notes: Mapping[str, str] | None = None) -> str:
+    """The problem file text of ``problem``: the one writer of the problem-file format.
+
+    :func:`load_problem` reads the text back to the same matrices (float64
+    ``repr``, exact).  Optional plant matrices that are zero are left out (they
+    default to zero), a 1 x 1 weight ``T`` is written as a number.
+
+    Parameters
+    ----------
+    problem
+        The problem.
+    header
+        Text written first, every line as a ``#`` comment.
+    notes
+        ``"table.key" -> text``: a ``#`` comment at the end of that entry's
+        line (``{"plant.A": "[-1/lam, 0; 0, -1/lam - beta]"}``).
+
+    Returns
+    -------
+    str
+        The TOML text.
+    """
+    tables = problem.to_mapping()
+    tables["plant"] = {key: value for key, value in tables["plant"].items()
+                       if not (key in OPTIONAL_MATRICES and not np.any(np.asarray(value)))}
+    T = np.asarray(tables["design"]["T"])
+    if T.shape == (1, 1):
+        tables["design"]["T"] = float(T[0, 0])
+    notes = notes or {}
+    unknown = sorted(set(notes) - {f"{table}.{key}" for table, entries in tables.items() for key in entries})
+    if unknown:
+        raise InputError(f"problem_to_toml: a note for {unknown[0]!r}, an entry the file does not write")
+    lines = [f"# {line}".rstrip() for line in header.splitlines()]
+    for table, entries in tables.items():
+        width = max(len(key) for key in entries)
+        lines += ["", f"[{table}]"]
+        for key, value in entries.items():
+            line = f"{key.ljust(width)} = {_toml_value(value)}"
+            note = notes.get(f"{table}.{key}")
+            lines.append(line if note is None else f"{line}    # {note}")
+    return "\n".join(lines).lstrip("\n") + "\n"

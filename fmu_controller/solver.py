@@ -13,13 +13,17 @@ from __future__ import annotations
 import logging
 import time
 import warnings
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from enum import Enum
-from typing import Any, Mapping
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from fmu_controller.lmi import Formulation, VarKind, block_sizes
+
+if TYPE_CHECKING:
+    from fmu_controller.sdp import SDPStatus
 
 __all__ = ["Solver", "SolveStatus", "SolveOutcome", "solve_formulation", "available_solvers"]
 
@@ -27,7 +31,7 @@ log = logging.getLogger(__name__)
 
 
 class Solver(Enum):
-    """SDP solvers: Clarabel and SCS through cvxpy, and the structured interior-point method of :mod:`fmu_controller.sdp`.
+    """SDP solvers: Clarabel and SCS through cvxpy, and the interior-point method of :mod:`fmu_controller.sdp`.
 
     The default (:class:`fmu_controller.synthesis.SolveOptions`) is ``NATIVE``, then Clarabel, then SCS.
     """
@@ -53,7 +57,12 @@ class SolveStatus(Enum):
 
 @dataclass(frozen=True)
 class SolveOutcome:
-    """One solver call: the mapped status, the point it returned and the timings."""
+    """One solver call: the mapped status, the point it returned and the timings.
+
+    ``backend`` says which code produced the answer: ``"native/structured"``
+    or ``"native/dense"`` (the data the native solver used), or
+    ``"cvxpy/CLARABEL"``, ``"cvxpy/SCS"``.
+    """
 
     solver: Solver
     status: SolveStatus
@@ -63,6 +72,7 @@ class SolveOutcome:
     build_time: float = 0.0
     solve_time: float = 0.0
     message: str = ""
+    backend: str = ""
 
     @property
     def has_point(self) -> bool:
@@ -98,6 +108,12 @@ _SOLVER_OPTIONS: dict[Solver, dict[str, Any]] = {
 }
 
 
+def _cvxpy_failures() -> tuple[type[BaseException], ...]:
+    import cvxpy as cp
+
+    return (cp.error.SolverError, ValueError, ArithmeticError, MemoryError)
+
+
 def _pose(form: Formulation, g_fixed: float | None, eps: float, skip_redundant: bool, evp_bound: float):
     """The cvxpy problem.
 
@@ -123,7 +139,11 @@ def _pose(form: Formulation, g_fixed: float | None, eps: float, skip_redundant: 
     zeros: dict[str, Any] = {}
     cons = []
     evp = g_fixed is None
-    if evp:
+    g: Any  # gamma^2: a cvxpy variable (EVP) or the fixed number
+    tau: Any
+    margin: Any
+    lower: Any
+    if g_fixed is None:
         g = cp.Variable(name="gamma2")
         lower = eps  # absolute strictness
         tau = margin = None
@@ -152,10 +172,11 @@ def _pose(form: Formulation, g_fixed: float | None, eps: float, skip_redundant: 
         bound = evp_bound if evp else 1.0
         if np.isfinite(bound):
             cons += [var <= bound, var >= -bound]
-    constants = None if evp else [F0 for _n, F0 in _numeric(form, zeros, g)]
+    constants: list[Any] = [] if evp else [F0 for _n, F0 in _numeric(form, zeros, g)]
     for i, (_name, blocks) in enumerate(form.build(exprs, g)):
         rows, cols = block_sizes(blocks)
-        full = [[np.zeros((rows[r], cols[c])) if b is None else b for c, b in enumerate(row)] for r, row in enumerate(blocks)]
+        full = [[np.zeros((rows[r], cols[c])) if b is None else b for c, b in enumerate(row)]
+                for r, row in enumerate(blocks)]
         F = cp.bmat(full)
         size = sum(rows)
         if not evp and np.any(constants[i] != 0):
@@ -207,17 +228,25 @@ def solve_formulation(
         return _solve_native(form, g_fixed, eps, skip_redundant, evp_bound)
     import cvxpy as cp
 
+    _CVXPY_FAILURES = _cvxpy_failures()
+
     t0 = time.perf_counter()
-    prob, cvars, g, tau, margin = _pose(form, g_fixed, eps, skip_redundant, evp_bound)
-    t1 = time.perf_counter()
+    t1 = t0
     try:
+        prob, cvars, g, tau, margin = _pose(form, g_fixed, eps, skip_redundant, evp_bound)
+        t1 = time.perf_counter()
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             prob.solve(solver=solver.cvxpy_name, verbose=False, **_SOLVER_OPTIONS[solver])
-    except cp.error.SolverError as exc:
+    except _CVXPY_FAILURES as exc:
+        # cvxpy's SolverError, and what the solvers raise on data they cannot take: SCS's
+        # "ScsWork allocation error!" and cvxpy's "Problem data contains NaN or Inf" (ValueError),
+        # overflow (ArithmeticError), a workspace too large (MemoryError).  A status, never a raise.
         t2 = time.perf_counter()
-        log.info("%s: %s failed: %s", form.name, solver.value, exc)  # the caller warns if nothing else works
-        return SolveOutcome(solver, SolveStatus.FAILED, "solver_error", build_time=t1 - t0, solve_time=t2 - t1, message=str(exc))
+        message = f"{type(exc).__name__}: {exc}" if not isinstance(exc, cp.error.SolverError) else str(exc)
+        log.info("%s: %s failed: %s", form.name, solver.value, message)  # the caller warns if nothing else works
+        return SolveOutcome(solver, SolveStatus.FAILED, "solver_error", build_time=t1 - t0, solve_time=t2 - t1,
+                            message=message, backend=f"cvxpy/{solver.cvxpy_name}")
     t2 = time.perf_counter()
     raw = str(prob.status)
     status = _STATUS.get(raw, SolveStatus.FAILED)
@@ -239,7 +268,10 @@ def solve_formulation(
                 status = SolveStatus.FAILED
                 break
             values[name] = scale * np.array(var.value, dtype=float)
-        gval = float(g.value) if g_fixed is None and g.value is not None else (float(g_fixed) if g_fixed is not None else None)
+        if g_fixed is not None:
+            gval = float(g_fixed)
+        elif g.value is not None:
+            gval = float(g.value)
         if gval is None:
             status = SolveStatus.FAILED
     stats = prob.solver_stats
@@ -249,25 +281,45 @@ def solve_formulation(
         form.name, solver.value, raw, gval, solve_time,
         getattr(stats, "solve_time", float("nan")) or float("nan"), getattr(stats, "num_iters", "?"),
     )
-    return SolveOutcome(solver, status, raw, values, gval, build_time=t1 - t0, solve_time=solve_time)
+    return SolveOutcome(solver, status, raw, values, gval, build_time=t1 - t0, solve_time=solve_time,
+                        backend=f"cvxpy/{solver.cvxpy_name}")
 
 
-_NATIVE_STATUS = {
-    "optimal": SolveStatus.OPTIMAL, "inaccurate": SolveStatus.INACCURATE,
-    "infeasible": SolveStatus.INFEASIBLE, "failed": SolveStatus.FAILED,
-}
+def _native_status(status: SDPStatus) -> SolveStatus:
+    """The closed set of :class:`~fmu_controller.sdp.SDPStatus` mapped onto :class:`SolveStatus`."""
+    from fmu_controller.sdp import SDPStatus
+
+    return {
+        SDPStatus.OPTIMAL: SolveStatus.OPTIMAL, SDPStatus.INACCURATE: SolveStatus.INACCURATE,
+        SDPStatus.INFEASIBLE: SolveStatus.INFEASIBLE, SDPStatus.UNBOUNDED: SolveStatus.UNBOUNDED,
+        SDPStatus.MAX_ITER: SolveStatus.FAILED, SDPStatus.STALLED: SolveStatus.FAILED,
+        SDPStatus.NUMERICAL: SolveStatus.FAILED,
+    }[status]
 
 
-def _solve_native(form: Formulation, g_fixed: float | None, eps: float, skip_redundant: bool, evp_bound: float) -> SolveOutcome:
+def _solve_native(form: Formulation, g_fixed: float | None, eps: float, skip_redundant: bool,
+                  evp_bound: float) -> SolveOutcome:
+    """The native solver on structured data, its :class:`~fmu_controller.sdp.SDPStatus` mapped.
+
+    Only numerical failures (``LinAlgError``, ``FloatingPointError``) become
+    a status (``FAILED``, logged) that lets the caller try the next solver;
+    anything else -- a builder outside the :class:`~fmu_controller.sdp.Affine`
+    algebra, a bug in the structured path -- raises, so that a test catches
+    it instead of a silent fallback to another solver.
+    """
     from fmu_controller.sdp import solve_formulation_native
 
     try:
-        raw, values, g, info = solve_formulation_native(form, g_fixed, eps, evp_bound, skip_redundant)
-    except (np.linalg.LinAlgError, ValueError, FloatingPointError) as exc:
+        sol = solve_formulation_native(form, g_fixed, eps, evp_bound, skip_redundant)
+    except (np.linalg.LinAlgError, FloatingPointError) as exc:
         log.info("%s: native solver failed: %s", form.name, exc)  # the caller warns if nothing else works
-        return SolveOutcome(Solver.NATIVE, SolveStatus.FAILED, "solver_error", message=str(exc))
-    status = _NATIVE_STATUS[raw]
-    log.info("%s: native status %s (g = %s) in %.3f s (%d iterations)", form.name, raw, g,
-             info["solve_time"], info["iterations"])
-    return SolveOutcome(Solver.NATIVE, status, raw, values or {}, g,
-                        build_time=info["build_time"], solve_time=info["solve_time"])
+        return SolveOutcome(Solver.NATIVE, SolveStatus.FAILED, "solver_error", message=str(exc),
+                            backend="native/structured")
+    status = _native_status(sol.status)
+    raw = sol.status.value
+    log.info("%s: native status %s (g = %s) in %.3f s (%d iterations)%s", form.name, raw, sol.g,
+             sol.solve_time, sol.iterations, f": {sol.message}" if sol.message else "")
+    values = dict(sol.values) if status in (SolveStatus.OPTIMAL, SolveStatus.INACCURATE) and sol.values else {}
+    return SolveOutcome(Solver.NATIVE, status, raw, values, sol.g if values else None,
+                        build_time=sol.build_time, solve_time=sol.solve_time, message=sol.message,
+                        backend="native/structured" if sol.structured else "native/dense")

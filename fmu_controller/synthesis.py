@@ -18,6 +18,14 @@ Theorem 2, and the result carries both the design ``gamma`` and
 ``d > 0``, Corollary 1 otherwise; with ``d = 0`` delayed terms are folded in
 first (``A + Ad``, ``Cq + Cqd``, SPEC.md section 9).  With ``mu >= 1`` the
 ``Q2``/``Y2`` term is dropped (see :mod:`fmu_controller.lmi`).
+
+Every problem is first scaled exactly (powers of two, state and signal
+scaling that leaves gamma unchanged, :mod:`fmu_controller.scaling`); the LMIs
+are solved and checked on the scaled problem and the gain is mapped back.
+``certify`` with ``optimal`` confirms its level by feasibility (the level
+certifies, ``CONFIRM_FACTOR`` times it does not), and ``synthesize`` takes its
+``gamma_certified`` from exactly that computation, so the two commands agree
+(docs/certificate.md).
 """
 
 from __future__ import annotations
@@ -26,17 +34,20 @@ import dataclasses
 import logging
 import math
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from enum import Enum
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 
 from fmu_controller import lmi
 from fmu_controller.augmented import augment, effective_plant
+from fmu_controller.certificate import Certificate
 from fmu_controller.controller_file import ControllerSpec
 from fmu_controller.problem import TrackingProblem
-from fmu_controller.solver import Solver, SolveOutcome, SolveStatus, load_backend, solve_formulation
+from fmu_controller.scaling import Scaling, scale_problem, scaling_for
+from fmu_controller.solver import SolveOutcome, Solver, SolveStatus, load_backend, solve_formulation
 
 __all__ = [
     "Method", "Solver", "ResultStatus", "SolveOptions", "SynthesisOptions", "CertifyOptions",
@@ -262,16 +273,18 @@ class SynthesisResult:
         return self.design.solver if self.design else None
 
     def to_dict(self) -> dict[str, Any]:
+        K1, K2 = self.K1, self.K2  # both None exactly when K is None
         return {
             "status": self.status.value, "certified": self.certified, "gamma": self.gamma,
             "gamma_certified": self.gamma_certified, "margin": _num(self.margin),
-            "K1": None if self.K is None else self.K1.tolist(),
-            "K2": None if self.K is None else self.K2.tolist(),
+            "K1": None if K1 is None else K1.tolist(),
+            "K2": None if K2 is None else K2.tolist(),
             "k": self.k, "gamma_over_k": None if self.gamma is None else self.gamma / self.k,
             "gamma_certified_over_k": None if self.gamma_certified is None else self.gamma_certified / self.k,
             "method": self.method.value, "solver": self.solver, "optimal": self.optimal, "time_s": self.time_s,
             "design": self.design.to_dict() if self.design else None,
-            "theorem1": self.certification.report.to_dict() if self.certification and self.certification.report else None,
+            "theorem1": (self.certification.report.to_dict()
+                         if self.certification and self.certification.report else None),
         }
 
     def to_controller_spec(self) -> ControllerSpec:
@@ -288,7 +301,7 @@ def _spec(problem: TrackingProblem, K: np.ndarray, gamma: float | None, cert: Ma
     ref = problem.reference
     return ControllerSpec(
         K1=np.array(K[:, :n]), K2=np.array(K[:, n:]), Ar=ref.Ar, Br=ref.Br, Cr=ref.Cr,
-        gamma=gamma, k=float(problem.design.k), problem=problem.to_mapping(), certificate=dict(cert),
+        gamma=gamma, k=float(problem.design.k), problem=problem.to_mapping(), certificate=Certificate.from_result(cert),
     )
 
 
@@ -305,40 +318,72 @@ def resolve_method(problem: TrackingProblem, method: Method) -> Method:
     return Method.THEOREM2 if effective_plant(problem.plant).is_delayed else Method.COROLLARY1
 
 
+#: ``--optimal`` confirms its level ``gamma*`` by feasibility: ``CONFIRM_FACTOR * gamma*`` must fail.
+CONFIRM_FACTOR = 0.99
+#: At a fixed level whose feasibility problem no solver gets right, the first solver is tried at up to
+#: this many lower levels (each a decade below the last); a point found there is checked at the level
+#: asked for, which it certifies too (the LMIs are monotone in gamma, see :class:`fmu_controller.lmi.PointCheck`).
+LADDER_STEPS = 6
+
+
+def _sq(gamma: float) -> float:
+    """``g = gamma^2``, computed one way everywhere (so a printed level reproduces its check bit for bit)."""
+    return gamma * gamma
+
+
 def _solve_checked(
     form: lmi.Formulation, g_fixed: float | None, opts: SolveOptions, *, refine: float | None = None,
-    final: bool = True,
+    final: bool = True, confirm: bool = False,
 ) -> tuple[SolveOutcome | None, lmi.PointCheck | None, LMIReport]:
     """Solve ``form`` with the solvers in order until a point passes the numerical check.
 
     With ``g_fixed`` the normalised maximum-margin feasibility problem is
-    solved.  Without, the EVP gives ``g*``; then, when ``refine`` is given (or
-    the EVP point fails the check, with ``opts.backoff``), the feasibility
-    problem at ``g* (1 + refine)^2`` gives a well-centred point whose margin
-    does not depend on the EVP's absolute strictness.  ``final=False``: an
-    intermediate step whose failure the caller handles (logged at INFO, not WARNING).
+    solved, by each solver in turn; when none gives a point that checks, the
+    first solver is tried at lower levels (a decade apart, at most
+    :data:`LADDER_STEPS`, stopping at the first that it calls infeasible) and
+    each point is checked at ``g_fixed`` itself -- so a larger level is never
+    harder to certify than a smaller one.
+
+    Without, the EVP gives ``g*``; then, when ``refine`` is given (or the EVP
+    point fails the check, with ``opts.backoff``), the feasibility problem at
+    ``g* (1 + refine)^2`` gives a well-centred point whose margin does not
+    depend on the EVP's absolute strictness.  With ``confirm`` (the smallest
+    certified level, ``--optimal``) the level found is then confirmed by
+    feasibility (:func:`_confirm`): lowered until :data:`CONFIRM_FACTOR` times
+    it fails; when nothing near the EVP's estimate certifies, levels a decade
+    apart up to the top of the supported range are tried first.
+    ``final=False``: an intermediate step whose failure the caller handles
+    (logged at INFO, not WARNING).
     """
+    from fmu_controller.problem import GAMMA_MAX, GAMMA_MIN
+
     attempts: list[str] = []
     times = [0.0, 0.0, 0.0]  # build, solve, check
     last: tuple[SolveOutcome | None, lmi.PointCheck | None] = (None, None)
     saw_infeasible = False
     order = opts.order()
 
-    def run(solver: Solver, g_try: float | None) -> tuple[SolveOutcome, lmi.PointCheck | None]:
+    def run(solver: Solver, g_try: float | None, g_check: float | None = None,
+            ) -> tuple[SolveOutcome, lmi.PointCheck | None]:
         nonlocal last, saw_infeasible
         out = solve_formulation(form, solver, g_fixed=g_try, eps=opts.eps, evp_bound=opts.evp_bound)
         times[0] += out.build_time
         times[1] += out.solve_time
         what = "EVP" if g_try is None else f"feasibility at gamma = {math.sqrt(g_try):.6g}"
         if not out.has_point:
-            saw_infeasible |= out.status is SolveStatus.INFEASIBLE
-            attempts.append(f"{solver.value}: {what}: {out.raw_status}")
+            saw_infeasible |= out.status is SolveStatus.INFEASIBLE and (g_check is None or g_check == g_try)
+            said = " ".join(out.message.split())  # the solver's own message, on one line
+            attempts.append(f"{solver.value}: {what}: {out.raw_status}" + (f" ({said})" if said else ""))
             # Expected on the way (infeasible levels of a bisection, an EVP at its boundary): INFO;
             # what the user must know (fallback used, nothing certified) is a WARNING below.
             log.info("%s: %s (%s) returned %s", form.name, solver.value, what, out.raw_status)
             return out, None
+        if g_check is not None and out.g != g_check:
+            # A point of a lower level, checked at the level asked for (the LMIs are monotone in gamma).
+            out = dataclasses.replace(out, g=g_check)
+            what += f", checked at gamma = {math.sqrt(g_check):.6g}"
         t0 = time.perf_counter()
-        chk = lmi.check_point(form, out.values, out.g, min_margin=opts.min_margin)
+        chk = lmi.check_point(form, out.values, out.g if out.g is not None else math.nan, min_margin=opts.min_margin)
         times[2] += time.perf_counter() - t0
         attempts.append(f"{solver.value}: {what}: {out.raw_status}, margin {chk.margin:.3g}, "
                         f"{'holds' if chk.holds else 'does not hold'}")
@@ -352,48 +397,114 @@ def _solve_checked(
             last = (out, chk)
         return out, chk
 
-    def done(out: SolveOutcome, chk: lmi.PointCheck):
-        return out, chk, _report(form, out, chk, attempts, *times)
-
-    for i, solver in enumerate(order):
-        if g_fixed is not None:
-            out, chk = run(solver, g_fixed)
+    def fixed(g: float, solvers: list[Solver]) -> tuple[SolveOutcome, lmi.PointCheck] | None:
+        for k, solver in enumerate(solvers):
+            out, chk = run(solver, g)
             if chk is not None and chk.holds:
-                return done(out, chk)
-        else:
+                return out, chk
+            if k + 1 < len(solvers):
+                log.log(logging.WARNING if final and not confirm else logging.INFO,
+                        "%s: %s gave no certified point at gamma = %.6g; trying %s",
+                        form.name, solver.value, math.sqrt(g), solvers[k + 1].value)
+        if saw_infeasible:  # a solver says no point exists at g: no lower level has one either
+            return None
+        level = math.sqrt(g)
+        for _ in range(LADDER_STEPS):
+            level /= 10.0
+            if level < GAMMA_MIN:
+                break
+            out, chk = run(solvers[0], _sq(level), g_check=g)
+            if chk is not None and chk.holds:
+                return out, chk
+            if not out.has_point:  # infeasible (so is every lower level) or failing anyway: g is not the trouble
+                break
+        return None
+
+    def done(out: SolveOutcome, chk: lmi.PointCheck, gamma: float | None = None):
+        return out, chk, _report(form, out, chk, attempts, times[0], times[1], times[2], gamma=gamma)
+
+    if g_fixed is not None:
+        found_fixed = fixed(g_fixed, order)
+        if found_fixed is not None:
+            return done(*found_fixed, gamma=math.sqrt(g_fixed))
+    else:
+        for i, solver in enumerate(order):
             out, chk = run(solver, None)
-            if chk is not None and chk.holds and refine is None:
+            if chk is not None and chk.holds and refine is None and not confirm:
                 return done(out, chk)
             # The EVP's value is an estimate; the level is settled by normalised feasibility problems.
-            g_est = out.g if out.status in (SolveStatus.OPTIMAL, SolveStatus.INACCURATE) and out.g and out.g > 0 else None
+            g_est = (out.g if out.status in (SolveStatus.OPTIMAL, SolveStatus.INACCURATE) and out.g and out.g > 0
+                     else None)
             delta = opts.backoff if refine is None else refine
             if g_est is not None:
                 levels = [math.sqrt(g_est) * f for f in (1 + delta, 1.05, 1.25, 2.0)]
             else:
                 levels = [opts.gamma_max]
+            if confirm:
+                levels = [gm for gm in levels if GAMMA_MIN <= gm <= GAMMA_MAX] or [min(opts.gamma_max, GAMMA_MAX)]
+                up = levels[-1] * 10.0
+                while up < GAMMA_MAX:
+                    levels.append(up)
+                    up *= 10.0
+                levels.append(GAMMA_MAX)
             found = None
             for gamma_try in levels:
-                out2, chk2 = run(solver, gamma_try**2)
+                out2, chk2 = run(solver, _sq(gamma_try))
                 if chk2 is not None and chk2.holds:
                     found = (gamma_try, out2, chk2)
                     break
-            if found is not None and g_est is None:
-                found = _descend(found, lambda gm: run(solver, gm**2), opts.search_steps, opts.search_tol)
+            if found is None and chk is not None and chk.holds and out.g is not None:
+                found = (math.sqrt(out.g), out, chk)
+            if found is not None and confirm:
+                found = _confirm(found, lambda gm, s=solver: run(s, _sq(gm)), 2 * opts.search_steps, GAMMA_MIN)
+            elif found is not None and g_est is None:
+                found = _descend(found, lambda gm, s=solver: run(s, _sq(gm)), opts.search_steps, opts.search_tol)
             if found is not None:
-                return done(found[1], found[2])
-            if chk is not None and chk.holds:
-                return done(out, chk)
-        if i + 1 < len(order):
-            log.log(logging.WARNING if final else logging.INFO, "%s: %s gave no certified point; trying %s",
-                    form.name, solver.value, order[i + 1].value)
-    out, chk = last
+                return done(found[1], found[2], gamma=found[0])
+            if i + 1 < len(order):
+                log.log(logging.WARNING if final else logging.INFO, "%s: %s gave no certified point; trying %s",
+                        form.name, solver.value, order[i + 1].value)
+    best, chk = last
     level = logging.WARNING if final else logging.INFO
-    if out is None:
+    if best is None:
         log.log(level, "%s: every solver failed (%s)", form.name, "; ".join(attempts))
     else:
         log.log(level, "%s: no point passes the numerical check (best margin %.3g); not certified",
-                    form.name, chk.margin if chk else float("-inf"))
-    return out, chk, _report(form, out, chk, attempts, *times, infeasible=saw_infeasible)
+                form.name, chk.margin if chk else float("-inf"))
+    return best, chk, _report(form, best, chk, attempts, times[0], times[1], times[2], infeasible=saw_infeasible)
+
+
+def _confirm(found, feasible, steps: int, floor: float):
+    """Confirm a certified level by feasibility: the smallest level found, with ``CONFIRM_FACTOR`` times it failing.
+
+    From the certified level ``hi``: try ``CONFIRM_FACTOR * hi``; while that
+    certifies, go down by decades until a level fails, then bisect (in log
+    gamma) until ``CONFIRM_FACTOR * hi`` is at or below the failed level.
+    Never below ``floor`` (the bottom of the supported range).  The level
+    returned is one whose own feasibility problem certified (so ``--gamma``
+    at that level reproduces the check).
+    """
+    hi, out, chk = found
+    lo: float | None = None
+    first = True
+    for _ in range(steps):
+        if lo is not None and hi * CONFIRM_FACTOR <= lo:
+            break
+        # 0.99 hi first, then decades down until a level fails, then bisection in log gamma.
+        trial = math.sqrt(lo * hi) if lo is not None else (hi * CONFIRM_FACTOR if first else hi / 10.0)
+        first = False
+        if trial < floor:
+            trial = floor
+            if trial >= hi:
+                break
+        o, c = feasible(trial)
+        if c is not None and c.holds:
+            hi, out, chk = trial, o, c
+            if trial <= floor:
+                break
+        else:
+            lo = trial
+    return hi, out, chk
 
 
 def _descend(found, feasible, steps: int, tol: float):
@@ -412,12 +523,14 @@ def _descend(found, feasible, steps: int, tol: float):
     return hi, out, chk
 
 
-def _report(form, out, chk, attempts, build, solve, check, infeasible=False) -> LMIReport:
+def _report(form, out, chk, attempts, build, solve, check, infeasible=False, gamma=None) -> LMIReport:
+    if gamma is None and out and out.g is not None and out.g > 0:
+        gamma = math.sqrt(out.g)
     return LMIReport(
         formulation=form.name, equations=form.equations,
         solver=out.solver.value if out else "",
         solver_status="infeasible" if infeasible else (out.raw_status if out else "failed"),
-        gamma=math.sqrt(out.g) if out and out.g is not None and out.g > 0 else None,
+        gamma=gamma,
         margin=chk.margin if chk else float("-inf"), holds=bool(chk and chk.holds),
         lambda_max={c.name: c.lambda_max for c in chk.checks} if chk else {},
         scale=chk.scale if chk else float("nan"), attempts=tuple(attempts),
@@ -437,7 +550,7 @@ def _failed_status(report: LMIReport) -> ResultStatus:
 
 def _g_fixed(problem: TrackingProblem, optimal: bool) -> float | None:
     gamma = problem.design.gamma
-    return None if optimal or gamma is None else gamma * gamma
+    return None if optimal or gamma is None else _sq(gamma)
 
 
 def certify(problem: TrackingProblem, K: Any, options: CertifyOptions | None = None) -> CertificationResult:
@@ -471,20 +584,66 @@ def certify(problem: TrackingProblem, K: Any, options: CertifyOptions | None = N
 def _certify(problem: TrackingProblem, K: Any, options: CertifyOptions, *, final: bool = True) -> CertificationResult:
     load_backend()
     t0 = time.perf_counter()
-    aug = augment(problem)
-    K = aug.check_gain(K)
+    K = augment(problem).check_gain(K)
     g_fixed = _g_fixed(problem, options.optimal)
-    form = lmi.theorem1(aug, K)
-    out, chk, rep = _solve_checked(form, g_fixed, options.solve, final=final)
+    # Solved and checked on the exactly equivalent scaled problem (fmu_controller.scaling).
+    sc = scaling_for(problem, K)
+    aug = augment(scale_problem(problem, sc))
+    form = lmi.theorem1(aug, sc.gain_to_scaled(K))
+    if final:
+        _warn_if_slow(form, "a certification")
+    _out, _chk, rep = _solve_checked(form, g_fixed, options.solve, final=final, confirm=g_fixed is None)
     status = _failed_status(rep)
     certified = rep.holds
-    gamma_checked = math.sqrt(g_fixed) if g_fixed is not None else rep.gamma
+    gamma_checked = problem.design.gamma if g_fixed is not None else rep.gamma
     return CertificationResult(
         status=status, certified=certified, K=K, n=problem.plant.n,
         gamma=gamma_checked, gamma_certified=rep.gamma if certified else None,
         margin=rep.margin, k=float(problem.design.k), optimal=g_fixed is None,
         report=rep, time_s=time.perf_counter() - t0,
     )
+
+
+#: The model of a synthesis' (or certification's) wall time from the number ``m`` of scalar unknowns of
+#: its LMIs: ``seconds = SOLVE_COEFF m^3 + CHECK_COEFF m^2``.  The cubic term is the design solve (the
+#: interior-point method factors an m x m Schur complement every iteration); the quadratic one is the
+#: rest (the Theorem 1 re-certification with its ladder of solves, the numerical checks).  Calibrated on
+#: the shipped solver on this project's 2-core machine (``benchmarks/synthesis.py --n 10 16 20 --modes
+#: default``, docs/problem-files.md): n = 10 (m = 408) 6.0 s, n = 16 (m = 882) 32.6 s of which the
+#: design 3.4 s, n = 20 (m = 1298) 85.4 s of which the design 12.0 s; the model gives 7.5, 37 and 84 s.
+SOLVE_COEFF = 5.5e-9
+CHECK_COEFF = 4.3e-5
+#: A predicted time above this is announced (a warning, not an error) before the solve starts.
+SLOW_SECONDS = 60.0
+
+
+def size_of(form: lmi.Formulation) -> tuple[int, int]:
+    """``(p, m)``: the size of the largest LMI of ``form`` and its number of scalar unknowns (``g`` included)."""
+    m = 1
+    for spec in form.variables:
+        r, c = spec.shape
+        if spec.kind in (lmi.VarKind.SYM, lmi.VarKind.SYM_PD):
+            m += r * (r + 1) // 2
+        else:
+            m += r if spec.kind is lmi.VarKind.DIAG_PD else r * c
+    zeros = {spec.name: np.zeros(spec.shape) for spec in form.variables}
+    p = max((sum(lmi.block_sizes(blocks)[0]) for _name, blocks in form.build(zeros, 1.0)), default=0)
+    return p, m
+
+
+def predicted_seconds(form: lmi.Formulation) -> float:
+    """The wall time the model (:data:`SOLVE_COEFF`, :data:`CHECK_COEFF`) predicts for ``form``."""
+    m = float(size_of(form)[1])
+    return SOLVE_COEFF * m ** 3 + CHECK_COEFF * m ** 2
+
+
+def _warn_if_slow(form: lmi.Formulation, what: str) -> None:
+    seconds = predicted_seconds(form)
+    if seconds > SLOW_SECONDS:
+        p, m = size_of(form)
+        log.warning("%s: %s of LMIs of size up to %d with %d unknowns is predicted to take about %.0f s "
+                    "(more than %.0f s; docs/performance.md); starting anyway", form.name, what, p, m,
+                    seconds, SLOW_SECONDS)
 
 
 def synthesize(problem: TrackingProblem, options: SynthesisOptions | None = None) -> SynthesisResult:
@@ -510,39 +669,54 @@ def synthesize(problem: TrackingProblem, options: SynthesisOptions | None = None
     load_backend()
     t0 = time.perf_counter()
     method = resolve_method(problem, options.method)
-    aug = augment(problem)
+    # Solved on the exactly equivalent scaled problem (fmu_controller.scaling); K is mapped back.
+    sc = scaling_for(problem)
+    aug = augment(scale_problem(problem, sc))
     form = lmi.theorem2(aug) if method is Method.THEOREM2 else lmi.corollary1(aug)
     g_fixed = _g_fixed(problem, options.optimal)
+    _warn_if_slow(form, "a synthesis")
     log.info("synthesis: %s %s on %s (N = %d, L = %d)", method.value,
-             "EVP" if g_fixed is None else f"at gamma = {math.sqrt(g_fixed):.6g}", problem.name or "problem", aug.N, aug.L)
-    out, chk, rep = _solve_checked(form, g_fixed, options.solve, refine=options.evp_backoff)
+             "EVP" if g_fixed is None else f"at gamma = {math.sqrt(g_fixed):.6g}", problem.name or "problem",
+             aug.N, aug.L)
+    out, _chk, rep = _solve_checked(form, g_fixed, options.solve, refine=options.evp_backoff)
     gamma = math.sqrt(g_fixed) if g_fixed is not None else rep.gamma
-    common = dict(n=problem.plant.n, k=float(problem.design.k), method=method, optimal=g_fixed is None, problem=problem)
+    common: dict[str, Any] = dict(n=problem.plant.n, k=float(problem.design.k), method=method,
+                                  optimal=g_fixed is None, problem=problem)
     if out is None or not rep.holds:
         return SynthesisResult(
             status=_failed_status(rep), certified=False,
-            K=_gain(out) if out is not None else None, gamma=gamma, gamma_certified=None,
+            K=sc.gain_from_scaled(_gain(out)) if out is not None else None, gamma=gamma, gamma_certified=None,
             margin=rep.margin, design=rep, certification=None, time_s=time.perf_counter() - t0, **common,
         )
-    K, cert, certified = _recertify(problem, aug, method, form, K=_gain(out), values=out.values, gamma=gamma,
+    if gamma is None:  # the design LMIs are only checked (and can only hold) at a finite positive level
+        from fmu_controller.errors import SolverError
+
+        raise SolverError(f"{form.name}: the LMIs hold at the solver's point but it returned no level gamma")
+    K, cert, certified = _recertify(problem, aug, sc, method, form, K=sc.gain_from_scaled(_gain(out)),
+                                    values=out.values, gamma=gamma,
                                     options=options)
     if not certified and g_fixed is None and options.recertify:
         # A gain from (near) the EVP optimum can be too extreme for Theorem 1's numerics (the infimum is
         # approached with unbounded gains); trade a little attenuation for a gain that can be re-certified.
         for f in (1.05, 1.25, 2.0):
-            level = rep.gamma * f
+            level = gamma * f  # gamma is rep.gamma here (no fixed level, not yet backed off)
             log.info("synthesis: backing off to gamma = %.6g for a re-certifiable gain", level)
             out2, _chk2, rep2 = _solve_checked(form, level**2, options.solve, final=False)
             if out2 is None or not rep2.holds:
                 continue
-            K2, cert2, ok2 = _recertify(problem, aug, method, form, K=_gain(out2), values=out2.values, gamma=level,
+            K2, cert2, ok2 = _recertify(problem, aug, sc, method, form, K=sc.gain_from_scaled(_gain(out2)),
+                                        values=out2.values, gamma=level,
                                         options=options)
             if ok2:
                 out, rep, gamma, K, cert, certified = out2, rep2, level, K2, cert2, ok2
                 break
     gamma_cert = cert.gamma_certified if cert is not None else None
+    if certified and gamma is not None and gamma_cert is not None and gamma_cert > gamma:
+        log.info("synthesis: design level %.9g raised to Theorem 1's confirmed level %.9g", gamma, gamma_cert)
+        gamma = gamma_cert
     if options.recertify and not certified:
-        log.warning("synthesis: Theorem 1 does not certify K at a level <= the design gamma %.6g (got %s)", gamma, gamma_cert)
+        log.warning("synthesis: Theorem 1 does not certify K at a level <= the design gamma %.6g (got %s)",
+                    gamma, gamma_cert)
     return SynthesisResult(
         status=ResultStatus.CERTIFIED if certified else ResultStatus.NOT_CERTIFIED, certified=certified,
         K=K, gamma=gamma, gamma_certified=gamma_cert, margin=rep.margin, design=rep,
@@ -550,7 +724,7 @@ def synthesize(problem: TrackingProblem, options: SynthesisOptions | None = None
     )
 
 
-def _recertify(problem: TrackingProblem, aug, method: Method, form: lmi.Formulation, *, K: np.ndarray,
+def _recertify(problem: TrackingProblem, aug, sc: Scaling, method: Method, form: lmi.Formulation, *, K: np.ndarray,
                values: Mapping[str, np.ndarray], gamma: float, options: SynthesisOptions,
                ) -> tuple[np.ndarray, CertificationResult | None, bool]:
     """Theorem 1 for the designed ``K``: the smallest level (EVP), else the design level itself.
@@ -563,16 +737,20 @@ def _recertify(problem: TrackingProblem, aug, method: Method, form: lmi.Formulat
         return K, None, True
     t0 = time.perf_counter()
     target = problem.with_design(gamma=gamma)
-    # If the EVP gives no estimate, the search starts at the design level (which Theorem 2's
-    # certificate implies for Theorem 1) rather than at gamma_max.
-    search = dataclasses.replace(options.solve, gamma_max=gamma)
-    cert = _certify(target, K, CertifyOptions(optimal=True, solve=search), final=False)
+    # Exactly what `certify --optimal` computes for this K (same problem data, options and code path), so
+    # the two commands report the same gamma_certified for the same gain.
+    cert = _certify(target, K, CertifyOptions(optimal=True, solve=options.solve), final=False)
     if cert.certified and cert.gamma_certified is not None and cert.gamma_certified <= gamma * (1 + 1e-9):
+        return K, cert, True
+    if cert.certified and cert.gamma_certified is not None and cert.gamma_certified <= gamma / CONFIRM_FACTOR:
+        # The confirmed smallest level lies within the confirmation's 1 % above the design level; the
+        # design LMIs hold there too (monotone in gamma).  The caller reports the design level raised to
+        # it, so that synthesize's gamma_certified is the number `certify --optimal` gives for this K.
         return K, cert, True
     log.info("synthesis: Theorem 1 EVP did not certify the gain at or below the design level; "
              "checking at the design gamma %.6g", gamma)
     if method is Method.THEOREM2:
-        form1 = lmi.theorem1(aug, K)
+        form1 = lmi.theorem1(aug, sc.gain_to_scaled(K))  # the scaled problem's, like the Theorem 2 point
         point = _theorem1_point(values, form1)
         if point is not None:
             t1 = time.perf_counter()

@@ -12,5 +12,6 @@ wires them together:
 
 :mod:`hinf_cosim.cli` holds the entry point, :mod:`hinf_cosim.commands` one
 module per subcommand, :mod:`hinf_cosim.demo` and :mod:`hinf_cosim.plant_demo`
-the paper's example and the gallery plants end to end.
+the paper's example and the gallery plants end to end; :mod:`hinf_cosim.examples`
+generates ``examples/*.toml`` (``python -m hinf_cosim.examples write`` / ``check``).
 """

@@ -6,21 +6,31 @@ and exposes ``register(subparsers)``, which adds its parser and sets
 only place that wires the method, the plant FMUs and the orchestrator together.
 
 Exit codes: 0 success; 1 infeasible, not certified, or an FMU failed;
-2 bad input (problem, controller or system file, arguments); 130 interrupted.
+2 bad input (problem, controller or system file, arguments); 130 interrupted;
+143 terminated (SIGTERM).
+
+SIGTERM is handled like Ctrl-C: while a command runs it raises
+:class:`orchestrator.errors.Interrupted` (a KeyboardInterrupt), so every
+``finally`` runs (FMUs terminated and freed, extracted FMU directories
+removed, results kept); inside a co-simulation the master takes it over and
+stops at the next chunk of steps.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import logging
 import os
+import signal
 import sys
-from typing import Sequence
+import threading
+from collections.abc import Iterator, Sequence
 
 from fmu_controller.errors import HinfCosimError, InputError
 from hinf_cosim.exit_codes import ExitCode
-
+from orchestrator.errors import Interrupted
 
 #: Subcommand modules, in the order ``--help`` lists them.
 COMMAND_MODULES: tuple[str, ...] = (
@@ -32,6 +42,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "validate",
     "run",
     "demo",
+    "sweep",
 )
 
 _DESCRIPTION = """\
@@ -77,6 +88,23 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _raise_terminated(signum, frame):  # noqa: ARG001 - signal API
+    raise Interrupted(signum)
+
+
+@contextlib.contextmanager
+def _sigterm_raises() -> Iterator[None]:
+    """While a command runs, SIGTERM raises Interrupted (so cleanup runs) instead of killing the process."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGTERM, _raise_terminated)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``hinf-cosim`` console script."""
     parser = build_parser()
@@ -84,14 +112,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     level = logging.WARNING - 10 * min(args.verbose, 2)
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
     try:
-        return int(args.func(args))
+        with _sigterm_raises():
+            return int(args.func(args))
     except InputError as exc:
         print(f"hinf-cosim {args.command}: error: {exc}", file=sys.stderr)
         return ExitCode.BAD_INPUT
     except HinfCosimError as exc:
         print(f"hinf-cosim {args.command}: {exc}", file=sys.stderr)
         return ExitCode.FAILED
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
+        if isinstance(exc, Interrupted) and exc.signum == signal.SIGTERM:
+            print(f"hinf-cosim {args.command}: terminated (SIGTERM)", file=sys.stderr)
+            return ExitCode.TERMINATED
         print(f"hinf-cosim {args.command}: interrupted", file=sys.stderr)
         return ExitCode.INTERRUPTED
     except BrokenPipeError:

@@ -14,15 +14,21 @@ import logging
 import math
 import shutil
 import time as _time
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from enum import Enum
 from pathlib import Path
-from typing import Any, Callable, Mapping, Sequence
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from fmu_controller import paper
 from fmu_controller.controller_file import ControllerSpec
 from fmu_controller.controller_fmu import export_controller
+from fmu_controller.errors import InputError
+
+if TYPE_CHECKING:  # pragma: no cover
+    from orchestrator import SystemSpec
 
 __all__ = [
     "PAPER_GAINS",
@@ -35,18 +41,14 @@ __all__ = [
     "build_cstr_loop",
     "paper_controller",
     "cstr_problem",
-    "cstr_system_text",
+    "cstr_system",
     "run_demo",
 ]
 
 _log = logging.getLogger(__name__)
 
-#: The gains printed in the paper (SPEC.md section 8): k -> (K1, K2).
-PAPER_GAINS: dict[int, tuple[tuple[float, ...], tuple[float, ...]]] = {
-    8: ((-142.4924, -157.075), (581.1610, 17.8439)),
-    15: ((-157.3569, -171.7296), (641.8698, 18.0441)),
-}
-
+#: The gains printed in the paper (SPEC.md section 8): k -> (K1, K2); :data:`fmu_controller.paper.PAPER_GAINS`.
+PAPER_GAINS = paper.PAPER_GAINS
 
 
 def _cstr_scenario() -> Mapping[str, Any]:
@@ -74,15 +76,15 @@ class LoopOptions:
     """How to build and run one CSTR closed loop."""
 
     reference: Reference = Reference.SINE
-    noise_amplitude: float = 0.01  #: uniform noise on [-a, a]; 0 leaves the noise FMU out
+    noise_amplitude: float = paper.NOISE_AMPLITUDE  #: uniform noise on [-a, a]; 0 leaves the noise FMU out
     noise_seed: int = 0
-    noise_period: float = 0.01  #: sample-and-hold period of the noise
+    noise_period: float = paper.NOISE_PERIOD  #: sample-and-hold period of the noise
     stop: float = 40.0
     step: float = 0.001  #: communication step
     transient: float = 5.0  #: excluded from the "after transient" metrics
     gamma_certified: float | None = None
-    k: float = 8.0
-    T: float = 0.01
+    k: float = float(paper.KS_DEFAULT)
+    T: float = paper.T
     algorithm: str = "gauss-seidel"
 
 
@@ -99,64 +101,67 @@ def _source_fmu(kind: str, params: Mapping[str, Any], path: Path) -> Path:
     return build_source(SourceSpec(SourceKind(kind), dict(params)), path)
 
 
-def cstr_system_text(
-    controller_fmu: str, plant_fmu: str, reference_fmu: str, noise_fmu: str | None, options: LoopOptions,
-) -> str:
-    """The system file of one CSTR loop (FMU paths as given, relative to the file)."""
-    connections = [
-        "plant.x[1] -> ctrl.x[1]",
-        "plant.x[2] -> ctrl.x[2]",
-        "plant.y[1] -> ctrl.y[1]",
-        "ref.y -> ctrl.r[1]",
-        "ctrl.u[1] -> plant.u[1]",
+#: The first line of every system file the demo writes.
+SYSTEM_COMMENT = "The paper's CSTR loop (Liu et al. 2015, section 4), written by hinf-cosim demo."
+
+
+def cstr_system(
+    controller_fmu: str | Path, plant_fmu: str | Path, reference_fmu: str | Path, noise_fmu: str | Path | None,
+    options: LoopOptions,
+) -> SystemSpec:
+    """The system of one CSTR loop as an :class:`orchestrator.SystemSpec` (FMU paths as given).
+
+    Instances ``plant``, ``ctrl``, ``ref`` and, when ``noise_fmu`` is given,
+    ``noise`` (its amplitude and seed set as start values; without it the
+    plant's ``w[1]`` is held at 0).  :func:`orchestrator.system_to_toml` writes
+    it; relative FMU paths are relative to the system file.
+
+    Raises
+    ------
+    orchestrator.SystemFileError
+        If the options' time grid or algorithm is not valid.
+    """
+    from orchestrator import Algorithm, Connection, FmuEntry, MetricsSpec, Simulation, SystemSpec, VariableRef
+
+    def ref(text: str) -> VariableRef:
+        return VariableRef.parse(text, "cstr_system")
+
+    noise = noise_fmu is not None
+    connections = ["plant.x[1] -> ctrl.x[1]", "plant.x[2] -> ctrl.x[2]", "plant.y[1] -> ctrl.y[1]",
+                   "ref.y -> ctrl.r[1]", "ctrl.u[1] -> plant.u[1]"] + (["noise.y -> plant.w[1]"] if noise else [])
+    log = ["plant.x[1]", "plant.x[2]", "plant.y[1]", "ctrl.yr[1]", "ctrl.e[1]", "ctrl.u[1]", "ref.y"]
+    fmus = [
+        FmuEntry("plant", Path(plant_fmu), () if noise else (("w[1]", 0.0),)),
+        FmuEntry("ctrl", Path(controller_fmu)),
+        FmuEntry("ref", Path(reference_fmu)),
     ]
     if noise_fmu is not None:
-        connections.append("noise.y -> plant.w[1]")
-    lines = ["# The paper's CSTR loop (Liu et al. 2015, section 4), written by hinf-cosim demo.",
-             "connections = ["]
-    lines += [f'    "{c}",' for c in connections]
-    lines += [
-        "]",
-        'log = ["plant.x[1]", "plant.x[2]", "plant.y[1]", "ctrl.yr[1]", "ctrl.e[1]", "ctrl.u[1]", "ref.y"'
-        + (', "noise.y"' if noise_fmu is not None else "") + "]",
-        "",
-        "[simulation]",
-        "start = 0.0",
-        f"stop = {float(options.stop)!r}",
-        f"step = {float(options.step)!r}",
-        f'algorithm = "{options.algorithm}"',
-        "",
-        "[fmus.plant]",
-        f'path = "{plant_fmu}"',
-    ]
-    if noise_fmu is None:
-        lines.append('start = { "w[1]" = 0.0 }')
-    lines += ["", "[fmus.ctrl]", f'path = "{controller_fmu}"', "", "[fmus.ref]", f'path = "{reference_fmu}"']
-    if noise_fmu is not None:
-        lines += ["", "[fmus.noise]", f'path = "{noise_fmu}"',
-                  f"start = {{ amplitude = {float(options.noise_amplitude)!r}, seed = {int(options.noise_seed)} }}"]
-    lines += [
-        "",
-        "[metrics]",
-        'error = ["ctrl.e[1]"]',
-    ]
-    if noise_fmu is not None:
-        lines.append('disturbance = ["noise.y"]')
-    lines += [
-        'reference = ["ref.y"]',
-        f"T = {float(options.T)!r}",
-        f"k = {float(options.k)!r}",
-    ]
-    if options.gamma_certified is not None:
-        lines.append(f"gamma_certified = {float(options.gamma_certified)!r}")
-    lines += [
-        f"transient = {float(options.transient)!r}",
-        "region = { "
-        + ", ".join(f"{json.dumps(name)} = [{float(lo)!r}, {float(hi)!r}]"
-                    for name, (lo, hi) in _cstr_scenario()["region"].items())
-        + " }",
-    ]
-    return "\n".join(lines) + "\n"
+        log.append("noise.y")
+        fmus.append(FmuEntry("noise", Path(noise_fmu),
+                             (("amplitude", float(options.noise_amplitude)), ("seed", int(options.noise_seed)))))
+    metrics = MetricsSpec(
+        error=(ref("ctrl.e[1]"),), disturbance=(ref("noise.y"),) if noise else (), reference=(ref("ref.y"),),
+        T=((float(options.T),),), k=float(options.k),
+        gamma_certified=None if options.gamma_certified is None else float(options.gamma_certified),
+        transient=float(options.transient),
+        region=tuple((ref(name), float(lo), float(hi)) for name, (lo, hi) in _cstr_scenario()["region"].items()),
+    )
+    return SystemSpec(
+        fmus=tuple(fmus), connections=tuple(Connection.parse(c, "cstr_system") for c in connections),
+        simulation=Simulation(start=0.0, stop=float(options.stop), step=float(options.step),
+                              algorithm=Algorithm.parse(options.algorithm)),
+        log=tuple(ref(r) for r in log), metrics=metrics,
+    )
+
+
+def _write_cstr_system(path: Path, *fmus: str | None, options: LoopOptions) -> Path:
+    """Write :func:`cstr_system` of ``fmus`` (controller, plant, reference, noise) to ``path``."""
+    from orchestrator import system_to_toml
+
+    controller, plant, reference, noise = fmus
+    spec = cstr_system(controller, plant, reference, noise, options)  # type: ignore[arg-type]
+    path.write_text(system_to_toml(spec, comment=SYSTEM_COMMENT), encoding="utf-8")
+    return path
 
 
 def build_cstr_loop(
@@ -203,9 +208,8 @@ def build_cstr_loop(
                                   "seed": options.noise_seed}, out / noise_name)
         else:
             shutil.copyfile(noise_fmu, out / noise_name)
-    path = out / "system.toml"
-    path.write_text(cstr_system_text("controller.fmu", "cstr.fmu", ref_name, noise_name, options), encoding="utf-8")
-    return path
+    return _write_cstr_system(out / "system.toml", "controller.fmu", "cstr.fmu", ref_name, noise_name,
+                              options=options)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -228,15 +232,18 @@ class DemoOptions:
     #: communication step: at 1 ms the coupling error of holding inputs over a step is
     #: 2.6e-4 in y (tests/orchestrator/test_cstr_loop.py), three decades below the tracking error
     step: float = 0.001
-    noise_amplitude: float = 0.01
+    noise_amplitude: float = paper.NOISE_AMPLITUDE
     noise_seed: int = 0
-    gamma: float = 0.826
-    T: float = 0.01
-    ks: tuple[int, ...] = (8, 15)
+    gamma: float = paper.GAMMA
+    T: float = paper.T
+    ks: tuple[int, ...] = paper.KS
     gains: tuple[Gains, ...] = (Gains.DESIGNED, Gains.OPTIMAL, Gains.PAPER)
     references: tuple[Reference, ...] = (Reference.SINE, Reference.STAIRCASE)
     transient: float = 5.0
     plots: bool = True
+    #: also export the k = 8 design as a native C FMU (with native sources), rerun its sine loop and
+    #: compare with the Python-backed run; skipped, with the reason in the report, without a C compiler
+    native: bool = True
 
 
 @dataclass(frozen=True)
@@ -268,7 +275,7 @@ class DemoReport:
     summary: Mapping[str, Any] = field(default_factory=dict, repr=False)
 
 
-def cstr_problem(k: float, gamma: float | None, T: float = 0.01):
+def cstr_problem(k: float, gamma: float | None, T: float = paper.T):
     """The paper's tracking problem for the CSTR (plant from its definition, reference model (32))."""
     from fmu_controller.problem import problem_from_mapping
     from plant_fmus.plants import get_plant
@@ -301,8 +308,7 @@ def _design_controllers(options: DemoOptions, notify: Callable[[str], None]) -> 
         for gains in options.gains:
             t0 = _time.perf_counter()
             if gains is Gains.PAPER:
-                K1, K2 = PAPER_GAINS[k]
-                K = np.array([list(K1) + list(K2)])
+                K = paper.paper_gain(k)
                 at = certify(problem, K)
                 best = certify(problem, K, CertifyOptions(optimal=True))
                 # the smallest level either check proved (the EVP may stop above a level that checks)
@@ -319,9 +325,9 @@ def _design_controllers(options: DemoOptions, notify: Callable[[str], None]) -> 
                        f" ({_time.perf_counter() - t0:.1f} s)")
             else:
                 res = synthesize(problem, SynthesisOptions(optimal=gains is Gains.OPTIMAL))
-                spec = res.to_controller_spec() if res.K is not None else None
+                designed: ControllerSpec | None = res.to_controller_spec() if res.K is not None else None
                 ctrl = DemoController(
-                    k=k, gains=gains, spec=spec, status=res.status.value, gamma_design=res.gamma,
+                    k=k, gains=gains, spec=designed, status=res.status.value, gamma_design=res.gamma,
                     gamma_certified=res.gamma_certified, detail=res.to_dict(),
                 )
                 what = f"gamma = {options.gamma}" if gains is Gains.DESIGNED else "the EVP (minimum gamma)"
@@ -395,11 +401,9 @@ def run_demo(
                 stop=options.stop, step=options.step, transient=min(options.transient, options.stop / 2),
                 gamma_certified=c.gamma_certified, k=float(c.k), T=options.T,
             )
-            system = run_dir / "system.toml"
-            system.write_text(
-                cstr_system_text(f"../../fmus/controller-{c.label}.fmu", "../../fmus/cstr.fmu",
-                                 f"../../fmus/{ref.value}.fmu", None if noise is None else f"../../fmus/{noise}", loop),
-                encoding="utf-8",
+            system = _write_cstr_system(
+                run_dir / "system.toml", f"../../fmus/controller-{c.label}.fmu", "../../fmus/cstr.fmu",
+                f"../../fmus/{ref.value}.fmu", None if noise is None else f"../../fmus/{noise}", options=loop,
             )
             t0 = _time.perf_counter()
             try:
@@ -417,12 +421,13 @@ def run_demo(
             })
             notify(f"ran {name}: {status} ({_time.perf_counter() - t0:.1f} s)")
 
-    files = _write_demo_outputs(out, options, controllers, runs)
+    native = _native_comparison(out, options, controllers, runs, notify) if options.native else None
+    files = _write_demo_outputs(out, options, controllers, runs, native)
     ok = all(r["status"] == "completed" for r in runs) and all(
-        c.status == "certified" for c in controllers)
+        c.status == "certified" for c in controllers) and (native is None or native.get("agree") is not False)
     summary = {
         "format": "hinf-cosim-demo", "version": 1, "ok": ok, "options": _options_dict(options),
-        "controllers": [_controller_dict(c) for c in controllers], "runs": runs,
+        "controllers": [_controller_dict(c) for c in controllers], "runs": runs, "native": native,
         "wall_time_s": _time.perf_counter() - started, "files": sorted(str(p.relative_to(out)) for p in files),
     }
     path = out / "demo.json"
@@ -430,6 +435,80 @@ def run_demo(
     files.append(path)
     return DemoReport(out_dir=out, controllers=tuple(controllers), runs=tuple(runs), files=tuple(files), ok=ok,
                       summary=summary)
+
+
+#: How closely the native loop must reproduce the Python-backed one: results.csv holds 12 significant
+#: digits, so two roundings of half a unit in the 12th digit (1e-11 relative) plus 1e-12 of the signal's
+#: size for values near zero; the controllers themselves agree to round-off in exp([Ar Br; 0 0] h).
+NATIVE_RTOL = 1e-11
+NATIVE_ATOL_SCALE = 1e-12
+
+
+def _native_comparison(out: Path, options: DemoOptions, controllers: Sequence[DemoController],
+                       runs: list[dict[str, Any]], notify: Callable[[str], None]) -> dict[str, Any] | None:
+    """Rerun the k = 8 design's sine loop with the native controller and sources; compare with the Python run.
+
+    Returns the comparison (also appended to ``runs``), ``{"skipped": reason}`` without a C compiler,
+    or ``None`` when the demo has no k = 8 sine run to compare with.
+    """
+    from fmu_controller.native import export_native_controller
+    from orchestrator import FmuCallError, load_system, read_csv, run_system
+    from plant_fmus.native_sources import build_native_source
+    from plant_fmus.sources import SourceKind, SourceSpec
+
+    order = {Gains.DESIGNED: 0, Gains.OPTIMAL: 1, Gains.PAPER: 2}
+    candidates = sorted((c for c in controllers if c.k == 8 and c.spec is not None), key=lambda c: order[c.gains])
+    by_name = {r["run"]: r for r in runs}
+    chosen = next((c for c in candidates if by_name.get(f"{c.label}-sine", {}).get("status") == "completed"), None)
+    if chosen is None or chosen.spec is None:
+        return None
+    fmus = out / "fmus"
+    try:
+        export_native_controller(chosen.spec, fmus / f"controller-{chosen.label}-native.fmu")
+        build_native_source(SourceSpec(SourceKind.SINE), fmus / "sine-native.fmu")
+        noise = None
+        if options.noise_amplitude > 0:
+            noise = "../../fmus/noise-native.fmu"
+            build_native_source(SourceSpec(SourceKind.NOISE, {"amplitude": options.noise_amplitude,
+                                                              "seed": options.noise_seed}), fmus / "noise-native.fmu")
+    except InputError as exc:  # no C compiler: the only InputError these builds raise for valid records
+        notify(f"native FMUs skipped: {exc}")
+        return {"skipped": str(exc)}
+    python_run = by_name[f"{chosen.label}-sine"]
+    name = f"{chosen.label}-sine-native"
+    run_dir = out / "runs" / name
+    run_dir.mkdir(parents=True, exist_ok=True)
+    loop = LoopOptions(
+        reference=Reference.SINE, noise_amplitude=options.noise_amplitude, noise_seed=options.noise_seed,
+        stop=options.stop, step=options.step, transient=min(options.transient, options.stop / 2),
+        gamma_certified=chosen.gamma_certified, k=float(chosen.k), T=options.T,
+    )
+    system = _write_cstr_system(run_dir / "system.toml", f"../../fmus/controller-{chosen.label}-native.fmu",
+                                "../../fmus/cstr.fmu", "../../fmus/sine-native.fmu", noise, options=loop)
+    try:
+        report = run_system(load_system(system), run_dir, plots=False, write_system=False)
+    except FmuCallError as exc:
+        notify(f"native run {name} failed: {exc}")
+        return {"run": name, "status": "failed", "failure": str(exc), "agree": False}
+    names_py, py = read_csv(out / python_run["dir"] / "results.csv")
+    names_c, c = read_csv(run_dir / "results.csv")
+    result: dict[str, Any] = {
+        "run": name, "compared_with": python_run["run"], "status": report.status, "dir": str(run_dir.relative_to(out)),
+        "controller": chosen.label, "rtol": NATIVE_RTOL, "atol_scale": NATIVE_ATOL_SCALE,
+        "wall_s": {"python": python_run.get("wall_s"), "native": report.stats.wall_s if report.stats else None},
+    }
+    if names_py != names_c or py.shape != c.shape:
+        result.update(agree=False, failure=f"columns or rows differ: {py.shape} against {c.shape}")
+        return result
+    signals = {}
+    for j, column in enumerate(names_py):
+        diff = np.abs(py[:, j] - c[:, j])
+        bound = NATIVE_RTOL * np.abs(py[:, j]) + NATIVE_ATOL_SCALE * max(1.0, float(np.max(np.abs(py[:, j]))))
+        signals[column] = {"max_abs_diff": float(np.max(diff)), "agree": bool(np.all(diff <= bound))}
+    result["signals"] = signals
+    result["agree"] = all(v["agree"] for v in signals.values())
+    notify(f"ran {name}: native against Python-backed FMUs {'agree' if result['agree'] else 'DIFFER'}")
+    return result
 
 
 def _options_dict(o: DemoOptions) -> dict[str, Any]:
@@ -474,8 +553,30 @@ def _metric(run: Mapping[str, Any], *keys: str) -> Any:
     return m
 
 
+def _native_section(native: Mapping[str, Any] | None) -> list[str]:
+    """The report's section on the native FMUs (empty when the demo did not compare)."""
+    if native is None:
+        return []
+    lines = ["## Native FMUs", ""]
+    if "skipped" in native:
+        return [*lines, f"Not compared: {native['skipped']}", ""]
+    if "signals" not in native:
+        return [*lines, f"The native run {native['run']} did not complete: {native.get('failure')}", ""]
+    wall = native.get("wall_s", {})
+    lines += [
+        f"The {native['controller']} controller exported twice from the same record, as the Python-backed FMU "
+        "and as a native C FMU (`hinf-cosim export --native`), and the sine loop run with each (the native run "
+        f"also uses native sine and noise sources). Run {native['run']} against {native['compared_with']}: "
+        f"**{'they agree' if native['agree'] else 'they DIFFER'}** (every sample within "
+        f"{native['rtol']:g} relative + {native['atol_scale']:g} of the signal's size; results.csv holds 12 digits). "
+        f"Wall time of the run: {_fmt(wall.get('python'), 3)} s Python-backed, {_fmt(wall.get('native'), 3)} s "
+        "native.", "", "| signal | max abs difference | agree |", "|---|---|---|"]
+    lines += [f"| {k} | {v['max_abs_diff']:.3g} | {v['agree']} |" for k, v in native["signals"].items()]
+    return [*lines, ""]
+
+
 def _write_demo_outputs(out: Path, options: DemoOptions, controllers: Sequence[DemoController],
-                        runs: Sequence[Mapping[str, Any]]) -> list[Path]:
+                        runs: Sequence[Mapping[str, Any]], native: Mapping[str, Any] | None = None) -> list[Path]:
     files: list[Path] = []
     # synthesis.json: every controller with its certificate
     path = out / "synthesis.json"
@@ -500,8 +601,8 @@ def _write_demo_outputs(out: Path, options: DemoOptions, controllers: Sequence[D
     md = ["# Theorem 1 on the gains printed in the paper", "",
           f"Inequalities (15) and (8) with K fixed, T = {options.T}, d = 0.2, mu = 0.1, H = 16; every LMI "
           "re-evaluated with numpy at the solver's point (margin = smallest eigenvalue distance, relative).", "",
-          "| k | K1 | K2 | certified at gamma = %g | margin | EVP (min gamma^2 over (15), (8)) "
-          "| smallest gamma certified |" % options.gamma,
+          f"| k | K1 | K2 | certified at gamma = {options.gamma:g} | margin | EVP (min gamma^2 over (15), (8)) "
+          "| smallest gamma certified |",
           "|---|---|---|---|---|---|---|"]
     for r in rows:
         md.append(f"| {r['k']} | {list(r['K1'])} | {list(r['K2'])} | {r['certified_at_gamma']} ({r['status']}) "
@@ -527,18 +628,20 @@ def _write_demo_outputs(out: Path, options: DemoOptions, controllers: Sequence[D
           "| run | k | gains | reference | gamma (design) | gamma (Thm 1) | RMS e | RMS e after | max abs e after "
           "| mean e after | int abs e | int e^2 | rho | x2 in [0.1, 6] |",
           "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
-    for r in runs:
-        sig = (_metric(r, "signals") or {}).get("ctrl.e[1]", {})
-        region = (_metric(r, "region") or {}).get("plant.x[2]", {})
+    for run in runs:
+        sig = (_metric(run, "signals") or {}).get("ctrl.e[1]", {})
+        region: Mapping[str, Any] = (_metric(run, "region") or {}).get("plant.x[2]", {})
         inside = "-" if not region else ("yes" if region.get("inside") else (
-            f"no: outside {_fmt(region.get('time_outside'), 3)} s, last at t = {_fmt(region.get('last_outside_time'), 3)}"
+            f"no: outside {_fmt(region.get('time_outside'), 3)} s, "
+            f"last at t = {_fmt(region.get('last_outside_time'), 3)}"
             f" (range {_fmt(region.get('min'), 3)} to {_fmt(region.get('max'), 3)})"))
+        status = "" if run["status"] == "completed" else f" ({run['status']})"
         md.append(
-            f"| {r['run']}{'' if r['status'] == 'completed' else ' (' + r['status'] + ')'} | {r['k']} | {r['gains']} "
-            f"| {r['reference']} | {_fmt(r['gamma_design'])} | {_fmt(r['gamma_certified'])} | {_fmt(sig.get('rms'))} "
+            f"| {run['run']}{status} | {run['k']} | {run['gains']} | {run['reference']} "
+            f"| {_fmt(run['gamma_design'])} | {_fmt(run['gamma_certified'])} | {_fmt(sig.get('rms'))} "
             f"| {_fmt(sig.get('rms_after'))} | {_fmt(sig.get('max_abs_after'))} | {_fmt(sig.get('mean_after'))} "
-            f"| {_fmt(sig.get('integral_abs'))} | {_fmt(sig.get('integral_sq'))} | {_fmt(_metric(r, 'energy_ratio'))} "
-            f"| {inside} |")
+            f"| {_fmt(sig.get('integral_abs'))} | {_fmt(sig.get('integral_sq'))} "
+            f"| {_fmt(_metric(run, 'energy_ratio'))} | {inside} |")
     path = out / "metrics.md"
     path.write_text("\n".join(md) + "\n", encoding="utf-8")
     files.append(path)
@@ -557,7 +660,8 @@ def _write_demo_outputs(out: Path, options: DemoOptions, controllers: Sequence[D
         K2 = "-" if c.spec is None else np.array2string(np.asarray(c.spec.K2).ravel(), precision=4)
         lines.append(f"| {c.label} | {c.status} | {_fmt(c.gamma_design)} | {_fmt(c.gamma_certified)} | {K1} | {K2} |")
     lines += ["", (out / "certification.md").read_text(encoding="utf-8").replace("# ", "## ", 1),
-              (out / "metrics.md").read_text(encoding="utf-8").replace("# ", "## ", 1), "## Figures", ""]
+              (out / "metrics.md").read_text(encoding="utf-8").replace("# ", "## ", 1), *_native_section(native),
+              "## Figures", ""]
     lines += [f"![{p.stem}]({p.name})" for p in figures]
     lines += ["", "Every run's system file is in runs/<run>/system.toml; rerun or edit one with",
               "`hinf-cosim run runs/<run>/system.toml -o <dir>`."]

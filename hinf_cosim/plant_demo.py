@@ -36,15 +36,19 @@ import json
 import logging
 import math
 import time
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from enum import Enum
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from fmu_controller.errors import InputError, NotCertifiedError
-from fmu_controller.problem import TrackingProblem, problem_from_mapping
+from fmu_controller.problem import TrackingProblem, problem_from_mapping, problem_to_toml
+
+if TYPE_CHECKING:  # pragma: no cover
+    from orchestrator import SystemSpec
 
 __all__ = [
     "Certification",
@@ -53,7 +57,8 @@ __all__ = [
     "PlantDemoResult",
     "demo_plants",
     "plant_problem",
-    "problem_toml",
+    "LoopSystemOptions",
+    "plant_system",
     "build_plant_loop",
     "run_plant_loop",
     "run_plant_demo",
@@ -227,82 +232,76 @@ def plant_problem(plant: str, *, size: int | None = None, k: float | None = None
     )
 
 
-def _toml_value(v: Any) -> str:
-    if isinstance(v, np.ndarray):
-        v = v.tolist()
-    if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, str):
-        return json.dumps(v)
-    if isinstance(v, int):
-        return str(v)
-    return repr(float(v))
+@dataclass(frozen=True)
+class LoopSystemOptions:
+    """What :func:`plant_system` needs besides the plant, its problem and its scenario."""
+
+    stop: float  #: simulated time [s]
+    step: float  #: communication step [s]
+    gamma_certified: float  #: written into [metrics] beside the measured energy ratio
+    noise: bool = True  #: one uniform-noise instance per disturbance input (else w = 0)
+    seed: int = 0  #: noise instance k (1-based) uses seed ``seed + k``
+    fmu_dir: str = ""  #: directory of the FMU files, relative to the system file ("" = beside it)
 
 
-def problem_toml(problem: TrackingProblem, header: str = "") -> str:
-    """The problem as a problem file (:func:`fmu_controller.problem.load_problem` reads it back exactly)."""
-    lines = [f"# {line}" for line in header.splitlines()]
-    for table, mapping in problem.to_mapping().items():
-        lines += ["", f"[{table}]"]
-        lines += [f"{key} = {_toml_value(value)}" for key, value in mapping.items()]
-    return "\n".join(lines).lstrip("\n") + "\n"
+def plant_system(plant: str, problem: TrackingProblem, scenario: Mapping[str, Any], options: LoopSystemOptions,
+                 *, size: int | None = None) -> SystemSpec:
+    """The closed loop of ``plant`` as an :class:`orchestrator.SystemSpec` (FMU paths relative to the file).
 
+    Instances ``plant``, ``ctrl``, ``ref`` and ``noise1`` ... ``noise<s>``
+    (files ``plant.fmu``, ``controller.fmu``, ``reference.fmu``, ``noise.fmu``
+    in ``options.fmu_dir``).  :func:`orchestrator.system_to_toml` writes it;
+    :func:`build_plant_loop` and the generated ``examples/<plant>_system.toml``
+    (:mod:`hinf_cosim.examples`) both come from here.
 
-def _inline(mapping: Mapping[str, Any]) -> str:
-    return "{ " + ", ".join(f'"{k}" = {_toml_value(v)}' for k, v in mapping.items()) + " }"
+    Raises
+    ------
+    InputError
+        Unknown plant or size.
+    orchestrator.SystemFileError
+        If the time grid is not valid.
+    """
+    from orchestrator import Connection, FmuEntry, MetricsSpec, Simulation, SystemSpec, VariableRef
+    from plant_fmus.plants import get_plant
 
+    definition = get_plant(plant, size)
+    n, m, s, l = definition.n, definition.m, definition.s, definition.l
+    noise = options.noise and s > 0
 
-def _system_text(plant: str, n: int, m: int, s: int, l: int, problem: TrackingProblem, scenario: Mapping[str, Any],
-                 *, stop: float, step: float, noise: bool, seed: int, comment: str,
-                 gamma_certified: float) -> str:
+    def ref(text: str) -> VariableRef:
+        return VariableRef.parse(text, "plant_system")
+
+    def fmu(name: str) -> Path:
+        return Path(options.fmu_dir) / name if options.fmu_dir else Path(name)
+
     conns = [f"plant.x[{i}] -> ctrl.x[{i}]" for i in range(1, n + 1)]
     conns += [f"plant.y[{j}] -> ctrl.y[{j}]" for j in range(1, l + 1)]
     conns += ["ref.y -> ctrl.r[1]"]
     conns += [f"ctrl.u[{i}] -> plant.u[{i}]" for i in range(1, m + 1)]
-    if noise:
-        conns += [f"noise{k}.y -> plant.w[{k}]" for k in range(1, s + 1)]
+    noises = [f"noise{k}.y" for k in range(1, s + 1)] if noise else []
+    conns += [f"{name} -> plant.w[{k}]" for k, name in enumerate(noises, start=1)]
     logged = [f"plant.y[{j}]" for j in range(1, l + 1)] + [f"ctrl.yr[{j}]" for j in range(1, l + 1)]
     logged += [f"ctrl.e[{j}]" for j in range(1, l + 1)] + [f"ctrl.u[{i}]" for i in range(1, m + 1)]
-    logged += ["ref.y"] + ([f"noise{k}.y" for k in range(1, s + 1)] if noise else [])
-    T = problem.design.T
-    lines = [
-        f"# Closed loop of the {plant} plant (written by hinf_cosim.plant_demo).",
-        f"# {comment}",
-        "connections = [" + ",\n               ".join(f'"{c}"' for c in conns) + "]",
-        "log = [" + ", ".join(f'"{v}"' for v in logged) + "]",
-        "",
-        "[simulation]",
-        f"stop = {float(stop)!r}",
-        f"step = {float(step)!r}",
-        "",
-        "[fmus.plant]",
-        'path = "plant.fmu"',
-    ]
-    start = dict(scenario.get("plant_start") or {})
+    logged += ["ref.y", *noises]
+    start: dict[str, Any] = dict(scenario.get("plant_start") or {})
     if not noise:
         start.update({f"w[{k}]": 0.0 for k in range(1, s + 1)})
-    if start:
-        lines.append(f"start = {_inline(start)}")
-    lines += ["", "[fmus.ctrl]", 'path = "controller.fmu"', "", "[fmus.ref]", 'path = "reference.fmu"']
-    if noise:
-        for k in range(1, s + 1):
-            lines += ["", f"[fmus.noise{k}]", 'path = "noise.fmu"', f"start = {{ seed = {seed + k} }}"]
-    lines += ["", "[metrics]", "error = [" + ", ".join(f'"ctrl.e[{j}]"' for j in range(1, l + 1)) + "]"]
-    if noise:
-        lines.append("disturbance = [" + ", ".join(f'"noise{k}.y"' for k in range(1, s + 1)) + "]")
-    lines += [
-        'reference = ["ref.y"]',
-        f"T = {[float(v) for v in np.diag(T)]!r}" if l > 1 else f"T = {float(T[0, 0])!r}",
-        f"k = {float(problem.design.k)!r}",
-        f"gamma_certified = {float(gamma_certified)!r}",
+    fmus = [FmuEntry("plant", fmu("plant.fmu"), tuple(start.items())), FmuEntry("ctrl", fmu("controller.fmu")),
+            FmuEntry("ref", fmu("reference.fmu"))]
+    fmus += [FmuEntry(f"noise{k}", fmu("noise.fmu"), (("seed", options.seed + k),)) for k in range(1, len(noises) + 1)]
+    metrics = MetricsSpec(
+        error=tuple(ref(f"ctrl.e[{j}]") for j in range(1, l + 1)), disturbance=tuple(ref(x) for x in noises),
+        reference=(ref("ref.y"),), T=tuple(tuple(float(v) for v in row) for row in problem.design.T),
+        k=float(problem.design.k), gamma_certified=float(options.gamma_certified),
         # a short run keeps an "after transient" half
-        f"transient = {min(float(scenario['transient']), 0.5 * float(stop))!r}",
-    ]
-    if scenario.get("region"):
-        lines.append(f"region = {_inline(scenario['region'])}")
-    return "\n".join(lines) + "\n"
+        transient=min(float(scenario["transient"]), 0.5 * float(options.stop)),
+        region=tuple((ref(name), float(lo), float(hi)) for name, (lo, hi) in (scenario.get("region") or {}).items()),
+    )
+    return SystemSpec(
+        fmus=tuple(fmus), connections=tuple(Connection.parse(c, "plant_system") for c in conns),
+        simulation=Simulation(stop=float(options.stop), step=float(options.step)),
+        log=tuple(ref(x) for x in logged), metrics=metrics,
+    )
 
 
 def _design(plant: str, problem: TrackingProblem, certification: Certification):
@@ -351,6 +350,7 @@ def build_plant_loop(plant: str, out_dir: str | Path, options: PlantDemoOptions 
     """
     from fmu_controller.controller_file import save_controller
     from fmu_controller.controller_fmu import export_controller
+    from orchestrator import system_to_toml
     from plant_fmus.build import build_plant
     from plant_fmus.plants import demo_scenario, get_plant
     from plant_fmus.sources import SourceKind, SourceSpec, build_source
@@ -379,8 +379,9 @@ def build_plant_loop(plant: str, out_dir: str | Path, options: PlantDemoOptions 
               options.certification.value, synthesis_s)
 
     problem_file = out / PROBLEM_FILE
-    problem_file.write_text(problem_toml(problem, f"Tracking problem of the {plant} demo "
-                                                  f"(hinf_cosim.plant_demo.plant_problem)."), encoding="utf-8")
+    problem_file.write_text(problem_to_toml(problem, header=f"Tracking problem of the {plant} demo "
+                                                            f"(hinf_cosim.plant_demo.plant_problem)."),
+                            encoding="utf-8")
     controller_file = save_controller(spec, out / CONTROLLER_FILE)
     export_controller(spec, out / "controller.fmu")
     build_plant(plant, out / "plant.fmu", size=options.size)
@@ -393,15 +394,17 @@ def build_plant_loop(plant: str, out_dir: str | Path, options: PlantDemoOptions 
     comment = (f"Controller: Theorem 2 {'EVP' if problem.design.gamma is None else 'at the given gamma'}, "
                f"gamma = {gamma:.6g}; Theorem 1 ({options.certification.value}) certifies {gamma_cert:.6g}.")
     system = out / SYSTEM_FILE
-    system.write_text(_system_text(plant, definition.n, definition.m, definition.s, definition.l, problem, scenario,
-                                   stop=stop, step=step, noise=noise, seed=options.seed, comment=comment,
-                                   gamma_certified=gamma_cert), encoding="utf-8")
+    spec_system = plant_system(plant, problem, scenario, LoopSystemOptions(
+        stop=stop, step=step, gamma_certified=gamma_cert, noise=noise, seed=options.seed), size=options.size)
+    system.write_text(system_to_toml(spec_system, comment=f"Closed loop of the {plant} plant (written by "
+                                                          f"hinf_cosim.plant_demo).\n{comment}"), encoding="utf-8")
     pm = problem.plant
     return PlantLoop(
         plant=plant, out_dir=out, system=system, problem_file=problem_file, controller_file=controller_file,
         n=pm.n, L=pm.L, d=float(pm.d), mu=float(pm.mu), k=float(problem.design.k), gamma=gamma,
         gamma_certified=gamma_cert, certification=options.certification, synthesis_s=synthesis_s,
-        K=tuple(tuple(float(v) for v in row) for row in np.asarray(K)), nonlinearity=str(scenario.get("nonlinearity", "")),
+        K=tuple(tuple(float(v) for v in row) for row in np.asarray(K)),
+        nonlinearity=str(scenario.get("nonlinearity", "")),
         size=options.size, problem=problem,
     )
 
@@ -538,7 +541,7 @@ def write_gallery(rows: Sequence[PlantDemoResult], outdir: str | Path) -> tuple[
     lines.append("")
     lines.append("Energy ratio: sqrt(int e'Te / int v'v), v = [w; r/k], over the whole run; the certified gamma "
                  "bounds it (zero initial state). Simulation: the co-simulation's wall time (load to free), "
-                 f"stop / step per plant in gallery.json.")
+                 "stop / step per plant in gallery.json.")
     for r in rows:
         if r.plot is not None:
             lines += ["", f"![{r.plant}]({rel(r.plot)})"]

@@ -8,7 +8,10 @@ describes it, so callers can catch either::
     ├── SystemFileError(ValueError)        bad system file            -> exit 2
     │   ├── FmuFileError                   FMU missing or unusable    -> exit 2
     │   └── AlgebraicLoopError             a true algebraic loop      -> exit 2
-    └── FmuCallError(RuntimeError)         an FMU failed during a run -> exit 1
+    ├── FmuCallError(RuntimeError)         an FMU failed during a run -> exit 1
+    └── OutputPathError(ValueError)        an output path that cannot be written as asked -> exit 2
+
+    Interrupted(KeyboardInterrupt)         SIGINT / SIGTERM stopped a run -> exit 130 / 143
 
 :class:`FmuCallError` carries the FMI function, the status, the instance, the
 simulation time and the messages the FMU logged.
@@ -16,7 +19,7 @@ simulation time and the messages the FMU logged.
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 __all__ = [
     "OrchestratorError",
@@ -24,6 +27,8 @@ __all__ = [
     "FmuFileError",
     "AlgebraicLoopError",
     "FmuCallError",
+    "OutputPathError",
+    "Interrupted",
     "STATUS_NAMES",
 ]
 
@@ -114,3 +119,23 @@ class FmuCallError(OrchestratorError, RuntimeError):
         else:
             text += "; it logged nothing"
         return text
+
+
+class OutputPathError(OrchestratorError, ValueError):
+    """An output path is a symlink, not a directory, or cannot be written (nothing was followed or written)."""
+
+
+class Interrupted(KeyboardInterrupt):
+    """A run stopped by a signal (SIGINT or SIGTERM) after cleaning up.
+
+    A KeyboardInterrupt, so every ``except KeyboardInterrupt`` handles it;
+    ``signum`` says which signal (``exit_code`` is 128 + signum by convention).
+    """
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = int(signum)
+
+    @property
+    def exit_code(self) -> int:
+        return 128 + self.signum

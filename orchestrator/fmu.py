@@ -22,11 +22,12 @@ import logging
 import os
 import shutil
 import tempfile
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any
 
-from .errors import FmuCallError, FmuFileError, status_name
+from .errors import FmuCallError, FmuFileError, OrchestratorError, status_name
 
 __all__ = ["VariableInfo", "ModelInfo", "read_model_info", "FmuInstance"]
 
@@ -254,6 +255,10 @@ class FmuInstance:
 
         from fmpy.fmi2 import fmi2CoSimulation
 
+        if self._unzip_dir is None:
+            raise OrchestratorError(
+                f"FMU '{self.name}': instantiate() called before load() (or after free()); load() comes first"
+            )
         self._callbacks = self._make_callbacks()
         resources = pathlib.Path(self._unzip_dir, "resources").as_uri()
         fn = self._slave._functions["fmi2Instantiate"]
@@ -295,11 +300,14 @@ class FmuInstance:
             n = len(items)
             vr = (ctypes.c_uint * n)(*[i[0] for i in items])
             if vtype == "Real":
-                self.call("fmi2SetReal", self.component, vr, n, (ctypes.c_double * n)(*[float(i[1]) for i in items]), time=time)
+                self.call("fmi2SetReal", self.component, vr, n, (ctypes.c_double * n)(*[float(i[1]) for i in items]),
+                          time=time)
             elif vtype == "Integer":
-                self.call("fmi2SetInteger", self.component, vr, n, (ctypes.c_int * n)(*[int(i[1]) for i in items]), time=time)
+                self.call("fmi2SetInteger", self.component, vr, n, (ctypes.c_int * n)(*[int(i[1]) for i in items]),
+                          time=time)
             elif vtype == "Boolean":
-                self.call("fmi2SetBoolean", self.component, vr, n, (ctypes.c_int * n)(*[1 if i[1] else 0 for i in items]), time=time)
+                self.call("fmi2SetBoolean", self.component, vr, n,
+                          (ctypes.c_int * n)(*[1 if i[1] else 0 for i in items]), time=time)
             elif vtype == "String":
                 self.call("fmi2SetString", self.component, vr, n,
                           (ctypes.c_char_p * n)(*[str(i[1]).encode("utf-8") for i in items]), time=time)
@@ -310,6 +318,7 @@ class FmuInstance:
         for name in names:
             var = self.info.variables[name]
             vr = (ctypes.c_uint * 1)(var.vr)
+            buf: ctypes.Array[Any]
             if var.type == "Real":
                 buf = (ctypes.c_double * 1)()
                 self.call("fmi2GetReal", self.component, vr, 1, buf, time=time)

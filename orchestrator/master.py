@@ -30,6 +30,29 @@ fmi2SetReal, and each communication point is logged with one memmove.  The
 step loop is generated per system (:meth:`Master._compile_steps`), calls
 fmpy's raw function pointers and passes any non-zero status to
 :meth:`FmuInstance.check`.
+
+Memory is flat in the number of steps: the communication points are computed
+chunk by chunk (t_k = start + k h, the last one exactly stop) and the rows are
+logged into one buffer of at most :data:`CHUNK_ROWS` rows, handed to a *sink*
+after every chunk (:meth:`Master.run`).  Without a sink the master keeps the
+rows itself, for :meth:`Master.trajectory`.  Chunks adapt to the speed of the
+FMUs so that one takes about :data:`CHUNK_SECONDS` of wall time: the sink sees
+every row within that time, and Ctrl-C or SIGTERM stops the run that soon.
+
+A run is bounded to :data:`MAX_STEPS` communication steps
+(:func:`check_step_count`), refused before anything is loaded.
+
+Signals: while a run is active, SIGINT and SIGTERM set a flag that the master
+checks between chunks; it then stops, terminates and frees every FMU and
+raises :class:`~orchestrator.errors.Interrupted` (a KeyboardInterrupt)
+carrying the signal.  A signal raised inside a Python-backed FMU would be
+swallowed by it and turned into fmi2Fatal, so a second signal raises at once
+only when the master has not reached a chunk boundary for
+:data:`STUCK_SECONDS` (an FMU that hangs).  While the FMUs are terminated and
+freed, further signals are logged and ignored; the handlers found when the run
+started are put back only after that, so no signal can land between the loop
+and the cleanup.  :class:`signals_deferred` does the same for a caller's own
+cleanup (``run_system`` wraps the whole run in one).
 """
 
 from __future__ import annotations
@@ -40,20 +63,66 @@ import math
 import signal
 import threading
 import time as _time
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Callable, Mapping
+from typing import Any
 
 import numpy as np
 
-from .errors import AlgebraicLoopError, FmuCallError, OrchestratorError
+from .errors import AlgebraicLoopError, FmuCallError, Interrupted, OrchestratorError, SystemFileError
 from .fmu import FmuInstance, ModelInfo, read_model_info
-from .system import Algorithm, SystemSpec, VariableRef, validate_against
+from .system import Algorithm, Simulation, SystemSpec, VariableRef, validate_against
 
-__all__ = ["Master", "Trajectory", "RunStats", "stepping_order", "find_algebraic_loop"]
+__all__ = [
+    "Master", "Trajectory", "RunStats", "stepping_order", "find_algebraic_loop", "check_step_count",
+    "signals_deferred", "MAX_STEPS", "CHUNK_ROWS",
+]
 
 _log = logging.getLogger(__name__)
 
 ProgressFn = Callable[[float, float, float], None]  # (t, start, stop)
+#: ``sink(times, values)``: the rows of one chunk, ``values[i, j]`` = ``log_names[j]`` at ``times[i]``.
+#: The arrays are reused after the call returns: a sink that keeps them must copy.
+SinkFn = Callable[[np.ndarray, np.ndarray], None]
+
+#: The most communication steps one run may take.  At the master's best speed (a few
+#: 10^5 steps/s) that is several minutes to hours of wall time, and ~10 GB of results.csv
+#: for a handful of logged signals; a longer run is almost always a typo in stop or step.
+MAX_STEPS = 100_000_000
+#: Rows buffered per chunk (the memory of the log, whatever the run's length).
+CHUNK_ROWS = 2048
+#: Target wall time of one chunk: how soon a sink sees every row and a signal is acted on.
+CHUNK_SECONDS = 0.1
+#: A second signal interrupts at once only after this long without reaching a chunk boundary.
+STUCK_SECONDS = 2.0
+
+_STOP_SIGNALS = ("SIGINT", "SIGTERM")
+
+
+def check_step_count(simulation: Simulation, where: str = "simulation") -> int:
+    """The run's number of communication steps; refuse a grid the master cannot step.
+
+    Raises
+    ------
+    SystemFileError
+        More than :data:`MAX_STEPS` steps, or a step below the floating-point
+        resolution of the times (t + h == t), named with the bound.
+    """
+    span = simulation.stop - simulation.start
+    scale = max(abs(simulation.start), abs(simulation.stop))
+    steps_float = span / simulation.step
+    if steps_float > MAX_STEPS:
+        raise SystemFileError(
+            f"{where}: stop - start = {span:g} at step = {simulation.step:g} is {steps_float:.3g} communication "
+            f"steps; at most {MAX_STEPS:.0e} steps are supported per run (orchestrator.master.MAX_STEPS); "
+            "use a larger step (--step) or a shorter run (--stop)"
+        )
+    if simulation.step <= 4 * np.finfo(float).eps * scale:
+        raise SystemFileError(
+            f"{where}.step: {simulation.step:g} is below the resolution of the times near t = {scale:g} "
+            f"(t + step would equal t); expected a step of at least {8 * np.finfo(float).eps * scale:.3g}"
+        )
+    return simulation.n_steps
 
 
 @dataclass(frozen=True)
@@ -89,6 +158,7 @@ class RunStats:
     loop_s: float  #: the communication-step loop only
     steps: int  #: communication steps completed
     fmu_s: Mapping[str, float] | None  #: time inside each FMU's calls in the loop (timed runs only)
+    sink_s: float = 0.0  #: time spent handing rows to the sink (writing results), not counted in loop_s
 
     @property
     def fmu_total_s(self) -> float | None:
@@ -97,18 +167,21 @@ class RunStats:
     @property
     def master_s(self) -> float | None:
         """The loop's time outside FMU calls (timed runs only)."""
-        return None if self.fmu_s is None else self.loop_s - self.fmu_total_s
+        fmu_total_s = self.fmu_total_s  # None exactly when fmu_s is None
+        return None if fmu_total_s is None else self.loop_s - fmu_total_s
 
     @property
     def steps_per_s(self) -> float:
         return self.steps / self.loop_s if self.loop_s > 0 else math.inf
 
     def to_dict(self) -> dict:
-        out = {"wall_s": self.wall_s, "loop_s": self.loop_s, "steps": self.steps, "steps_per_s": self.steps_per_s}
-        if self.fmu_s is not None:
+        out: dict[str, Any] = {"wall_s": self.wall_s, "loop_s": self.loop_s, "steps": self.steps,
+                               "steps_per_s": self.steps_per_s, "sink_s": self.sink_s}
+        master_s = self.master_s  # None exactly when fmu_s is None
+        if self.fmu_s is not None and master_s is not None:
             out.update(
-                fmu_s=dict(self.fmu_s), fmu_total_s=self.fmu_total_s, master_s=self.master_s,
-                master_fraction=self.master_s / self.loop_s if self.loop_s > 0 else None,
+                fmu_s=dict(self.fmu_s), fmu_total_s=self.fmu_total_s, master_s=master_s,
+                master_fraction=master_s / self.loop_s if self.loop_s > 0 else None,
             )
         return out
 
@@ -161,7 +234,7 @@ def find_algebraic_loop(spec: SystemSpec, infos: Mapping[str, ModelInfo]) -> lis
                 continue
             state = color.get(nxt, WHITE)
             if state == GREY:
-                cycle = stack[stack.index(nxt):] + [nxt]
+                cycle = [*stack[stack.index(nxt):], nxt]
                 # start the report at an output for readability
                 return cycle
             if state == WHITE:
@@ -210,8 +283,8 @@ def stepping_order(spec: SystemSpec, infos: Mapping[str, ModelInfo]) -> tuple[st
             hard[a].add(b)
         else:
             soft.append((a, b))
-    if _has_cycle(hard):
-        cyc = _find_cycle(hard)
+    cyc = _find_cycle(hard)
+    if cyc is not None:
         raise AlgebraicLoopError(
             f"{spec.label}: no stepping order of whole FMUs respects the direct feedthrough between "
             f"{', '.join(cyc)} (each needs another's outputs of the same step); use algorithm = \"jacobi\" "
@@ -230,16 +303,16 @@ def stepping_order(spec: SystemSpec, infos: Mapping[str, ModelInfo]) -> tuple[st
     for a in names:
         for b in graph[a]:
             indeg[b] += 1
-    ready = sorted((n for n in names if indeg[n] == 0), key=index.get)
+    ready = sorted((n for n in names if indeg[n] == 0), key=index.__getitem__)
     order: list[str] = []
     while ready:
         n = ready.pop(0)
         order.append(n)
-        for b in sorted(graph[n], key=index.get):
+        for b in sorted(graph[n], key=index.__getitem__):
             indeg[b] -= 1
             if indeg[b] == 0:
                 ready.append(b)
-                ready.sort(key=index.get)
+                ready.sort(key=index.__getitem__)
     return tuple(order)
 
 
@@ -280,8 +353,28 @@ def _find_cycle(graph: Mapping[str, set[str]]) -> list[str] | None:
 class _Stage:
     """The preallocated buffers of one FMU in the step loop."""
 
-    __slots__ = ("inst", "in_vr", "n_in", "in_buf", "src", "out_vr", "n_out", "out_buf",
-                 "out_names", "in_names")
+    __slots__ = (
+        "in_buf",
+        "in_names",
+        "in_vr",
+        "inst",
+        "n_in",
+        "n_out",
+        "out_buf",
+        "out_names",
+        "out_vr",
+        "src",
+    )
+    inst: FmuInstance
+    in_vr: Any  #: ctypes array of fmi2ValueReference
+    n_in: int
+    in_buf: Any  #: ctypes array of fmi2Real
+    src: np.ndarray  #: value-array slot of each input's source
+    out_vr: Any
+    n_out: int
+    out_buf: Any  #: the slot offset while laying out, then a ctypes view of the value array
+    out_names: tuple[str, ...]
+    in_names: tuple[str, ...]
 
     def __init__(self, inst: FmuInstance):
         self.inst = inst
@@ -298,21 +391,22 @@ class Master:
         Measure the time inside each FMU call in the step loop (adds two clock
         reads per call); :attr:`stats` then splits FMU time from the master's own.
     progress : callable, optional
-        ``progress(t, start, stop)``, called every few hundred steps.
+        ``progress(t, start, stop)``, called after every chunk of steps.
 
     Notes
     -----
     Construction reads the model descriptions and checks the system against
-    them (raising :class:`~orchestrator.errors.SystemFileError`); :meth:`run`
-    loads, runs and always terminates and frees the FMUs.  After :meth:`run`
-    returns or raises, :meth:`trajectory` holds everything logged up to the
-    last completed communication step.
+    them (raising :class:`~orchestrator.errors.SystemFileError`, also for more
+    than :data:`MAX_STEPS` steps); :meth:`run` loads, runs and always
+    terminates and frees the FMUs.  Run without a sink, :meth:`trajectory`
+    holds everything logged up to the last completed communication step.
     """
 
     def __init__(self, spec: SystemSpec, *, timing: bool = False, progress: ProgressFn | None = None):
         self.spec = spec
         self.timing = timing
         self.progress = progress
+        self.n_steps = check_step_count(spec.simulation)
         self.infos: dict[str, ModelInfo] = {}
         for entry in spec.fmus:
             try:
@@ -321,12 +415,14 @@ class Master:
                 raise type(exc)(f"{spec.label}: fmus.{entry.name}.path: {exc}") from exc
         validate_against(spec, self.infos)
         self.order = stepping_order(spec, self.infos)
-        self.times = spec.simulation.times()
         self.log_names = self._log_names()
         self._rows = 0
+        self._time_reached: float | None = None
         self._status = "not started"
         self._stats: RunStats | None = None
-        self._data_all: np.ndarray | None = None
+        self._kept: list[tuple[np.ndarray, np.ndarray]] | None = None
+        self._sink: SinkFn | None = None
+        self._sink_s = 0.0
         self.step_loop_source = ""
         self._instances: list[FmuInstance] = []
         self._stages: list[_Stage] = []
@@ -350,24 +446,57 @@ class Master:
 
     @property
     def status(self) -> str:
-        """'not started', 'completed', 'failed' or 'interrupted'."""
+        """'not started', 'running', 'completed', 'failed' or 'interrupted'."""
         return self._status
 
     @property
     def stats(self) -> RunStats | None:
         return self._stats
 
+    @property
+    def rows(self) -> int:
+        """Communication points logged so far (the initial point included)."""
+        return self._rows
+
+    @property
+    def time_reached(self) -> float | None:
+        """The last communication point logged (None before the initial point)."""
+        return self._time_reached
+
+    def time_at(self, k: int) -> float:
+        """The communication point t_k (t_N = stop exactly), as the step loop computes it."""
+        sim = self.spec.simulation
+        return sim.stop if k >= self.n_steps else float(sim.start + sim.step * float(k))
+
+    def _times(self, k0: int, k1: int) -> np.ndarray:
+        """t_k0 ... t_k1 (inclusive), the same values as ``Simulation.times()[k0:k1 + 1]``."""
+        sim = self.spec.simulation
+        t = sim.start + sim.step * np.arange(k0, k1 + 1, dtype=float)
+        if k1 >= self.n_steps:
+            t[-1] = sim.stop
+        return t
+
     def trajectory(self) -> Trajectory:
-        """The signals logged so far (rows up to the last completed step)."""
-        n = self._rows
-        if self._data_all is None:
-            values = np.zeros((0, len(self.log_names)))
+        """The signals logged so far (rows up to the last completed step).
+
+        Raises
+        ------
+        RuntimeError
+            The run handed its rows to a sink (they were not kept).
+        """
+        if self._sink is not None:
+            raise RuntimeError("this run streamed its rows to a sink; read them where the sink put them")
+        kept = self._kept or []
+        if kept:
+            times = np.concatenate([t for t, _ in kept])
+            values = np.concatenate([v for _, v in kept], axis=0)
         else:
-            values = self._data_all[:n][:, self._log_index]
-        return Trajectory(
-            names=self.log_names, times=self.times[:n].copy(), values=values,
-            complete=self._status == "completed",
-        )
+            times, values = np.zeros(0), np.zeros((0, len(self.log_names)))
+        return Trajectory(names=self.log_names, times=times, values=values, complete=self._status == "completed")
+
+    def _keep(self, times: np.ndarray, values: np.ndarray) -> None:
+        assert self._kept is not None
+        self._kept.append((times.copy(), values.copy()))
 
     # -- setup ---------------------------------------------------------------------------------
 
@@ -406,14 +535,16 @@ class Master:
         self._values = np.zeros(max(1, n_slots))
         for slot, value in constants:
             self._values[slot] = value
-        self._cvalues = (ctypes.c_double * len(self._values)).from_buffer(self._values)
-        # every value at every communication point; the logged columns are picked at the end
-        self._data_all = np.full((len(self.times), len(self._values)), np.nan)
+        # numpy's stubs declare ndarray.__buffer__ only for Python >= 3.12; it is a writable buffer on 3.11 too
+        self._cvalues = (ctypes.c_double * len(self._values)).from_buffer(self._values)  # type: ignore[arg-type]
+        # every value at the communication points of one chunk; the logged columns go to the sink
+        self._chunk = np.full((CHUNK_ROWS, len(self._values)), np.nan)
         self._row_bytes = self._values.itemsize * len(self._values)
         for st in stages:
             offset = st.out_buf
             if st.n_out:
-                st.out_buf = (ctypes.c_double * st.n_out).from_buffer(self._values, offset * 8)
+                st.out_buf = (ctypes.c_double * st.n_out).from_buffer(
+                    self._values, offset * 8)  # type: ignore[arg-type]  # numpy stubs on 3.11, as above
             else:  # nothing to read (never passed to the FMU)
                 st.out_buf = (ctypes.c_double * 1)()
             info = st.inst.info
@@ -426,10 +557,29 @@ class Master:
         self._log_index = np.array([slots[driven.get(r, r)] for r in log_refs], dtype=np.intp)
         self._stages = stages
 
+    def _emit(self, times: np.ndarray, rows: np.ndarray) -> None:
+        """Hand completed rows (all values) to the sink, logged columns only."""
+        if len(times) == 0:
+            return
+        a = _time.perf_counter()
+        try:
+            # No bound method of self is stored on self: a reference cycle leaves the Master (and its
+            # FmuInstances' ctypes callbacks) to the cyclic GC, and freeing them at an arbitrary later
+            # point aborted the process at exit ("corrupted double-linked list") in 5 of 6 test runs
+            # with pythonfmu 0.7.0 FMUs; freed by reference counting it never did (0 of 15).
+            if self._sink is None:
+                self._keep(times, rows[:, self._log_index])
+            else:
+                self._sink(times, rows[:, self._log_index])
+        finally:
+            self._sink_s += _time.perf_counter() - a
+        self._rows += len(times)
+        self._time_reached = float(times[-1])
+
     def _initialise(self) -> None:
         spec = self.spec
         sim = spec.simulation
-        t0 = float(self.times[0])
+        t0 = self.time_at(0)
         for entry in spec.fmus:
             inst = FmuInstance(entry.name, self.infos[entry.name])
             self._instances.append(inst)
@@ -445,79 +595,99 @@ class Master:
         # consistent initial point: in stepping order, inputs from the outputs read so far
         for st in self._stages:
             inst = st.inst
+            set_real, get_real = inst.set_real, inst.get_real
+            if set_real is None or get_real is None:  # bound by load() above, which raises if it cannot
+                raise OrchestratorError(f"FMU '{inst.name}': not loaded (load() binds fmi2SetReal/fmi2GetReal)")
             if st.n_in:
                 for j, src in enumerate(st.src.tolist()):
                     st.in_buf[j] = self._values[src]
-                inst.check(inst.set_real(inst.component, st.in_vr, st.n_in, st.in_buf), "fmi2SetReal", t0)
+                inst.check(set_real(inst.component, st.in_vr, st.n_in, st.in_buf), "fmi2SetReal", t0)
             inst.exit_initialization_mode(t0)
             if st.n_out:
-                inst.check(inst.get_real(inst.component, st.out_vr, st.n_out, st.out_buf), "fmi2GetReal", t0)
-        self._data_all[0] = self._values
-        self._rows = 1
+                inst.check(get_real(inst.component, st.out_vr, st.n_out, st.out_buf), "fmi2GetReal", t0)
+        self._emit(np.array([t0]), self._values[None, :])
 
     # -- running -------------------------------------------------------------------------------
 
-    def run(self) -> Trajectory:
+    def run(self, sink: SinkFn | None = None) -> Trajectory | None:
         """Initialise, step to the stop time, terminate and free every FMU.
+
+        Parameters
+        ----------
+        sink : callable, optional
+            ``sink(times, values)`` receives the rows of every chunk as soon as
+            the chunk is done (the initial point first, the rows completed before
+            a failure last) and the master keeps none of them.  Without it the
+            master keeps every row for :meth:`trajectory`.
 
         Returns
         -------
-        Trajectory
-            Every logged signal at every communication point.
+        Trajectory or None
+            Every logged signal at every communication point (None with a sink).
 
         Raises
         ------
         FmuCallError
             An FMU failed; every FMU has been terminated (except the failed one,
-            which FMI 2.0 only allows freeing) and freed, and :meth:`trajectory`
-            holds the log up to the last completed step.
-        KeyboardInterrupt
-            Ctrl-C: the run stops at the next chunk boundary, cleaned up the same way.
+            which FMI 2.0 only allows freeing) and freed, and every row up to
+            the last completed step went to the sink.
+        Interrupted
+            SIGINT or SIGTERM: the run stops at the next chunk boundary, cleaned up the same way.
         FmuFileError
             An FMU binary could not be loaded.
         """
         if self._status != "not started":
             raise RuntimeError("a Master runs once; build a new one to run again")
+        self._sink = sink  # None: the rows are kept here
+        if sink is None:
+            self._kept = []
         wall0 = _time.perf_counter()
         self._status = "running"
         loop_s = 0.0
         fmu_s: list[float] | None = None
         interrupted = _InterruptFlag()
+        interrupted.install()  # from here to the end of the cleanup no signal raises (but a stuck FMU's)
         try:
-            with interrupted:
+            try:
                 self._initialise()
+                if interrupted.signum is not None:
+                    raise Interrupted(interrupted.signum)
                 loop0 = _time.perf_counter()
+                sink0 = self._sink_s
                 try:
                     fmu_s = self._loop(interrupted)
                 finally:
-                    loop_s = _time.perf_counter() - loop0
-            self._status = "completed"
-        except FmuCallError:
-            self._status = "failed"
-            raise
-        except KeyboardInterrupt:
-            self._status = "interrupted"
-            raise
-        except BaseException:
-            self._status = "failed"
-            raise
-        finally:
-            try:
-                self._shutdown()
+                    loop_s = _time.perf_counter() - loop0 - (self._sink_s - sink0)
+                self._status = "completed"
+            except FmuCallError:
+                self._status = "failed"
+                raise
+            except KeyboardInterrupt:
+                self._status = "interrupted"
+                raise
+            except BaseException:
+                self._status = "failed"
+                raise
             finally:
-                steps = max(0, self._rows - 1)
-                fmu_map = None
-                if fmu_s is not None:
-                    fmu_map = {st.inst.name: fmu_s[i] for i, st in enumerate(self._stages)}
-                self._stats = RunStats(
-                    wall_s=_time.perf_counter() - wall0, loop_s=loop_s, steps=steps, fmu_s=fmu_map
-                )
-        return self.trajectory()
+                interrupted.cleaning = True  # further signals are logged and ignored
+                try:
+                    self._shutdown()
+                finally:
+                    fmu_map = None
+                    if fmu_s is not None:
+                        fmu_map = {st.inst.name: fmu_s[i] for i, st in enumerate(self._stages)}
+                    self._stats = RunStats(
+                        wall_s=_time.perf_counter() - wall0, loop_s=loop_s, steps=max(0, self._rows - 1),
+                        fmu_s=fmu_map, sink_s=self._sink_s,
+                    )
+        finally:
+            interrupted.restore()
+        return None if sink is not None else self.trajectory()
 
     def _shutdown(self) -> None:
         """Terminate the healthy FMUs, free all; a failure here is raised only after a clean run."""
         first: FmuCallError | None = None
-        t_end = float(self.times[max(0, self._rows - 1)])
+        t_end = self._time_reached if self._time_reached is not None else self.time_at(0)
         for inst in self._instances:
             try:
                 inst.terminate(t_end)
@@ -530,34 +700,43 @@ class Master:
             self._status = "failed"
             raise first
 
-    def _loop(self, interrupted: "_InterruptFlag") -> list[float] | None:
-        times = self.times.tolist()
-        n = len(times) - 1
+    def _loop(self, interrupted: _InterruptFlag) -> list[float] | None:
+        n = self.n_steps
         jacobi = self.spec.simulation.algorithm is Algorithm.JACOBI
         fmu_s = [0.0] * len(self._stages) if self.timing else None
         steps = self._compile_steps(jacobi, fmu_s)
-        chunk = max(1, min(1000, n // 50 or 1))
+        chunk_buf = self._chunk
+        start, stop = self.time_at(0), self.spec.simulation.stop
         state = [0, 0]  # the step being taken, the stage being called
+        chunk = 16  # grows to about CHUNK_SECONDS of work, at most CHUNK_ROWS
         k = 0
         while k < n:
             k1 = min(n, k + chunk)
+            times = self._times(k, k1)
+            interrupted.boundary()
+            a = _time.perf_counter()
             try:
-                steps(times, k, k1, state)
-            except FmuCallError:
-                self._rows = state[0] + 1
-                raise
-            except Exception as exc:
-                self._rows = state[0] + 1
+                steps(times.tolist(), k, k1, state)
+            except BaseException as exc:
+                done = state[0] - k  # rows completed in this chunk before the failing step
+                self._emit(times[1:done + 1], chunk_buf[:done])
+                if isinstance(exc, FmuCallError) or not isinstance(exc, Exception):
+                    raise
                 stage = self._stages[state[1]]
                 raise self._raised(stage, "a call in the step loop (fmi2SetReal/fmi2DoStep/fmi2GetReal)",
-                                   times[state[0]], exc) from exc
+                                   float(times[done]), exc) from exc
+            elapsed = _time.perf_counter() - a
+            self._emit(times[1:], chunk_buf[:k1 - k])
+            if elapsed > 0:
+                chunk = int(min(CHUNK_ROWS, max(1, (k1 - k) * CHUNK_SECONDS / elapsed, chunk // 4)))
+            else:
+                chunk = CHUNK_ROWS
             k = k1
-            self._rows = k + 1
             if self.progress is not None:
-                self.progress(times[k], times[0], times[-1])
-            if interrupted.set:
-                _log.warning("interrupted at t = %g", times[k])
-                raise KeyboardInterrupt
+                self.progress(float(times[-1]), start, stop)
+            if interrupted.signum is not None:
+                _log.info("%s: stopping at t = %g", signal.Signals(interrupted.signum).name, times[-1])
+                raise Interrupted(interrupted.signum)
         return fmu_s
 
     def _raised(self, stage: _Stage, function: str, t: float, exc: Exception) -> FmuCallError:
@@ -572,11 +751,11 @@ class Master:
         The generated function has no per-step lookups by name and no inner
         loops over FMUs or connections: each input is one element copy from
         the value array, each FMU one fmi2SetReal, one fmi2DoStep and one
-        fmi2GetReal, and the logged row one memmove.  With ``fmu_s`` a clock
-        read brackets every FMU call.
+        fmi2GetReal, and the logged row one memmove into the chunk buffer.
+        With ``fmu_s`` a clock read brackets every FMU call.
         """
         args: dict[str, object] = {
-            "memmove": ctypes.memmove, "v": self._cvalues, "base": self._data_all.ctypes.data,
+            "memmove": ctypes.memmove, "v": self._cvalues, "base": self._chunk.ctypes.data,
             "vaddr": self._values.ctypes.data, "rb": self._row_bytes,
         }
         if fmu_s is not None:
@@ -625,12 +804,13 @@ class Master:
         source = "\n".join([
             f"def _factory({names}):",
             "    def steps(times, k0, k1, state):",
-            "        for k in range(k0, k1):",
-            "            state[0] = k",
-            "            t = times[k]",
-            "            h = times[k + 1] - t",
+            "        # times[j] = t_{k0 + j}; chunk row j holds the values at times[j + 1]",
+            "        for j in range(k1 - k0):",
+            "            state[0] = k0 + j",
+            "            t = times[j]",
+            "            h = times[j + 1] - t",
             *["    " + line for line in body],
-            "            memmove(base + (k + 1) * rb, vaddr, rb)",
+            "            memmove(base + j * rb, vaddr, rb)",
             "    return steps",
         ])
         namespace: dict[str, object] = {}
@@ -639,31 +819,83 @@ class Master:
         return namespace["_factory"](**args)  # type: ignore[operator]
 
 
+def _main_thread() -> bool:
+    return threading.current_thread() is threading.main_thread()
+
+
 class _InterruptFlag:
-    """While active, Ctrl-C sets a flag instead of raising inside an FMU call.
+    """While installed, SIGINT and SIGTERM set a flag instead of raising inside an FMU call.
 
     A KeyboardInterrupt raised inside a Python-backed FMU would be swallowed by
     it and turned into a fatal status; the master checks the flag between
-    chunks of steps and stops cleanly.  A second Ctrl-C interrupts at once.
+    chunks of steps and stops cleanly.  A second signal raises at once only if
+    no chunk boundary was reached for :data:`STUCK_SECONDS` (an FMU hangs).
+    Once :attr:`cleaning` is set (the FMUs are being terminated and freed),
+    signals are logged and ignored.  :meth:`restore` puts back the handlers
+    found at :meth:`install`.
     """
 
     def __init__(self) -> None:
-        self.set = False
-        self._previous = None
-        self._installed = False
+        self.signum: int | None = None
+        self.cleaning = False
+        self._previous: dict[int, Any] = {}
+        self._boundary = _time.monotonic()
+
+    def boundary(self) -> None:
+        """The step loop reached a chunk boundary."""
+        self._boundary = _time.monotonic()
 
     def _handler(self, signum, frame):  # noqa: ARG002 - signal API
-        if self.set:
-            raise KeyboardInterrupt
-        self.set = True
+        name = signal.Signals(signum).name
+        if self.cleaning:
+            _log.warning("%s ignored: the FMUs are being terminated and freed", name)
+            return
+        if self.signum is None:
+            self.signum = signum
+            return
+        if _time.monotonic() - self._boundary > STUCK_SECONDS:
+            raise Interrupted(signum)
+        _log.warning("%s: already stopping at the next chunk of steps", name)
 
-    def __enter__(self) -> "_InterruptFlag":
-        if threading.current_thread() is threading.main_thread():
-            self._previous = signal.signal(signal.SIGINT, self._handler)
-            self._installed = True
+    def install(self) -> None:
+        if _main_thread():
+            for name in _STOP_SIGNALS:
+                sig = getattr(signal, name)
+                self._previous[sig] = signal.signal(sig, self._handler)
+
+    def restore(self) -> None:
+        for sig, previous in self._previous.items():
+            signal.signal(sig, previous)
+        self._previous.clear()
+
+
+class signals_deferred:
+    """Context manager: SIGINT and SIGTERM are logged and ignored inside it (cleanup that must finish).
+
+    ``run_system`` wraps a whole run in one (a :class:`Master` takes the
+    signals over while it runs and gives them back): a second Ctrl-C while
+    the results are finalised cannot leave a half-written summary.  The
+    signals that arrived are in :attr:`received`; :attr:`doing` is what the
+    log line says is going on.  Outside the main thread it does nothing.
+    """
+
+    def __init__(self, doing: str = "cleaning up") -> None:
+        self.doing = doing
+        self.received: list[int] = []
+        self._previous: dict[int, Any] = {}
+
+    def _handler(self, signum, frame):  # noqa: ARG002 - signal API
+        self.received.append(signum)
+        _log.warning("%s ignored: %s", signal.Signals(signum).name, self.doing)
+
+    def __enter__(self) -> signals_deferred:
+        if _main_thread():
+            for name in _STOP_SIGNALS:
+                sig = getattr(signal, name)
+                self._previous[sig] = signal.signal(sig, self._handler)
         return self
 
     def __exit__(self, *exc) -> None:
-        if self._installed:
-            signal.signal(signal.SIGINT, self._previous)
-            self._installed = False
+        for sig, previous in self._previous.items():
+            signal.signal(sig, previous)
+        self._previous.clear()

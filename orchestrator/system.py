@@ -43,10 +43,11 @@ import math
 import os
 import re
 import tomllib
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field, replace
 from enum import Enum
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Iterable, Mapping
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -86,7 +87,7 @@ class Algorithm(Enum):
     JACOBI = "jacobi"
 
     @classmethod
-    def parse(cls, text: str, where: str = "simulation.algorithm") -> "Algorithm":
+    def parse(cls, text: str, where: str = "simulation.algorithm") -> Algorithm:
         """The algorithm named ``text`` (``'gauss-seidel'`` or ``'jacobi'``)."""
         for member in cls:
             if text == member.value or text.replace("_", "-").lower() == member.value:
@@ -107,7 +108,7 @@ class VariableRef:
         return f"{self.instance}.{self.variable}"
 
     @classmethod
-    def parse(cls, text: Any, where: str) -> "VariableRef":
+    def parse(cls, text: Any, where: str) -> VariableRef:
         """Parse ``'plant.x[1]'`` (the instance is everything before the first dot)."""
         if not isinstance(text, str):
             raise SystemFileError(f"{where}: expected a string 'instance.variable', got {text!r}")
@@ -130,7 +131,7 @@ class Connection:
         return f"{self.source} -> {self.target}"
 
     @classmethod
-    def parse(cls, text: Any, where: str) -> "Connection":
+    def parse(cls, text: Any, where: str) -> Connection:
         if not isinstance(text, str) or text.count("->") != 1:
             raise SystemFileError(f"{where}: expected 'instance.output -> instance.input', got {text!r}")
         left, right = text.split("->")
@@ -243,7 +244,7 @@ class SystemSpec:
     def with_simulation(
         self, *, stop: float | None = None, step: float | None = None, algorithm: Algorithm | None = None,
         start: float | None = None,
-    ) -> "SystemSpec":
+    ) -> SystemSpec:
         """A copy with some of the simulation settings overridden (validated again)."""
         changes: dict[str, Any] = {}
         if stop is not None:
@@ -455,7 +456,8 @@ def _refs(raw: Any, names: set[str], where: str) -> tuple[VariableRef, ...]:
 def _check_transient(transient: float, simulation: Simulation, where: str) -> None:
     if transient < 0 or transient >= simulation.stop - simulation.start:
         raise SystemFileError(
-            f"{where}: expected 0 <= transient < stop - start = {simulation.stop - simulation.start:g}, got {transient:g}"
+            f"{where}: expected 0 <= transient < stop - start = {simulation.stop - simulation.start:g}, "
+            f"got {transient:g}"
         )
 
 
@@ -479,14 +481,20 @@ def _parse_metrics(table: Any, names: set[str], simulation: Simulation) -> Metri
             matrix = _number(raw, "metrics.T") * np.eye(l)
         elif isinstance(raw, list) and raw and all(not isinstance(r, list) for r in raw):
             if len(raw) != l:
-                raise SystemFileError(f"metrics.T: expected {l} diagonal entries (one per error signal), got {len(raw)}")
+                raise SystemFileError(
+                    f"metrics.T: expected {l} diagonal entries (one per error signal), got {len(raw)}"
+                )
             matrix = np.diag([_number(v, f"metrics.T[{i}]") for i, v in enumerate(raw)])
         elif isinstance(raw, list) and all(isinstance(r, list) for r in raw):
             matrix = np.array([[_number(v, "metrics.T") for v in row] for row in raw], dtype=float)
             if matrix.shape != (l, l):
-                raise SystemFileError(f"metrics.T: expected a {l}x{l} matrix (one row per error signal), got shape {matrix.shape}")
+                raise SystemFileError(
+                    f"metrics.T: expected a {l}x{l} matrix (one row per error signal), got shape {matrix.shape}"
+                )
         else:
-            raise SystemFileError(f"metrics.T: expected a number, a list of {l} numbers or a {l}x{l} matrix, got {raw!r}")
+            raise SystemFileError(
+                f"metrics.T: expected a number, a list of {l} numbers or a {l}x{l} matrix, got {raw!r}"
+            )
         if not np.allclose(matrix, matrix.T) or np.linalg.eigvalsh(0.5 * (matrix + matrix.T)).min() <= 0:
             raise SystemFileError(f"metrics.T: expected a symmetric positive definite weight, got {matrix.tolist()}")
         T = tuple(tuple(float(v) for v in row) for row in matrix)
@@ -535,7 +543,7 @@ def _suggest(name: str, candidates: Iterable[str]) -> str:
     return f" (did you mean {hint[0]!r}?)" if hint else ""
 
 
-def validate_against(spec: SystemSpec, infos: Mapping[str, "ModelInfo"]) -> None:
+def validate_against(spec: SystemSpec, infos: Mapping[str, ModelInfo]) -> None:
     """Check every variable the system names against the FMUs' model descriptions.
 
     ``infos`` maps instance names to :class:`orchestrator.fmu.ModelInfo`.
@@ -565,11 +573,13 @@ def validate_against(spec: SystemSpec, infos: Mapping[str, "ModelInfo"]) -> None
         src, dst = lookup(conn.source, where), lookup(conn.target, where)
         if src.causality != "output":
             raise SystemFileError(
-                f"{label}: {where}: causality mismatch: the source {conn.source} is {_article(src.causality)}, expected an output"
+                f"{label}: {where}: causality mismatch: the source {conn.source} is {_article(src.causality)}, "
+                "expected an output"
             )
         if dst.causality != "input":
             raise SystemFileError(
-                f"{label}: {where}: causality mismatch: the target {conn.target} is {_article(dst.causality)}, expected an input"
+                f"{label}: {where}: causality mismatch: the target {conn.target} is {_article(dst.causality)}, "
+                "expected an input"
             )
         if src.type != dst.type:
             raise SystemFileError(
@@ -582,7 +592,8 @@ def validate_against(spec: SystemSpec, infos: Mapping[str, "ModelInfo"]) -> None
         if conn.target in driven:
             first = spec.connections[driven[conn.target]]
             raise SystemFileError(
-                f"{label}: {where}: input {conn.target} is driven twice (also by connections[{driven[conn.target]}] '{first}')"
+                f"{label}: {where}: input {conn.target} is driven twice "
+                f"(also by connections[{driven[conn.target]}] '{first}')"
             )
         driven[conn.target] = i
 
@@ -594,7 +605,8 @@ def validate_against(spec: SystemSpec, infos: Mapping[str, "ModelInfo"]) -> None
             var = info.variables.get(name)
             if var is None:
                 raise SystemFileError(
-                    f"{label}: {where}: {entry.name} ({info.model_name}) has no variable {name!r}{_suggest(name, info.variables)}"
+                    f"{label}: {where}: {entry.name} ({info.model_name}) has no variable "
+                    f"{name!r}{_suggest(name, info.variables)}"
                 )
             if var.causality not in ("parameter", "input") or var.variability == "constant":
                 raise SystemFileError(
@@ -657,7 +669,9 @@ def _toml_value(value: Any) -> str:
     if isinstance(value, int):
         return str(value)
     if isinstance(value, float):
-        return repr(value) if math.isfinite(value) else ("nan" if math.isnan(value) else ("inf" if value > 0 else "-inf"))
+        if math.isfinite(value):
+            return repr(value)
+        return "nan" if math.isnan(value) else ("inf" if value > 0 else "-inf")
     if isinstance(value, str):
         return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
     if isinstance(value, (list, tuple)):
@@ -669,13 +683,39 @@ def _inline(mapping: Iterable[tuple[str, Any]]) -> str:
     return "{ " + ", ".join(f"{_toml_key(k)} = {_toml_value(v)}" for k, v in mapping) + " }"
 
 
-def system_to_toml(spec: SystemSpec, relative_to: str | os.PathLike[str] | None = None) -> str:
-    """The system file text for ``spec``; FMU paths relative to ``relative_to`` when given.
+def _compact_weight(T: tuple[tuple[float, ...], ...]) -> float | list:
+    """The shortest form :func:`parse_system` reads back to ``T``: a number (T I), a diagonal or the matrix."""
+    diagonal = [T[i][i] for i in range(len(T))]
+    if any(T[i][j] != 0.0 for i in range(len(T)) for j in range(len(T)) if i != j):
+        return [list(row) for row in T]
+    if all(v == diagonal[0] for v in diagonal):
+        return float(diagonal[0])
+    return diagonal
 
-    Reading the text back with :func:`parse_system` (base directory ``relative_to``)
-    gives an equal :class:`SystemSpec`.
+
+def system_to_toml(
+    spec: SystemSpec, relative_to: str | os.PathLike[str] | None = None, *, comment: str | None = None,
+) -> str:
+    """The system file text for ``spec``: the one writer of the system-file format.
+
+    Parameters
+    ----------
+    spec
+        The system.
+    relative_to
+        Write the FMU paths relative to this directory; None writes them as
+        ``spec`` holds them (a relative path stays relative to the file).
+    comment
+        Text written first, every line as a ``#`` comment (the file's own
+        note on where it comes from); None or ``""`` writes none.
+
+    Returns
+    -------
+    str
+        The TOML text.  Reading it back with :func:`parse_system` (base
+        directory ``relative_to``) gives an equal :class:`SystemSpec`.
     """
-    lines: list[str] = []
+    lines: list[str] = [f"# {line}".rstrip() for line in (comment or "").splitlines()]
     lines.append("connections = [")
     lines += [f"    {_toml_value(str(c))}," for c in spec.connections]
     lines.append("]")
@@ -701,7 +741,7 @@ def system_to_toml(spec: SystemSpec, relative_to: str | os.PathLike[str] | None 
         if m.reference:
             lines.append(f"reference = {_toml_value([str(r) for r in m.reference])}")
         if m.T is not None:
-            lines.append(f"T = {_toml_value([list(row) for row in m.T])}")
+            lines.append(f"T = {_toml_value(_compact_weight(m.T))}")
         if m.k is not None:
             lines.append(f"k = {_toml_value(float(m.k))}")
         if m.gamma_certified is not None:

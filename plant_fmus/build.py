@@ -21,12 +21,13 @@ import importlib.util
 import math
 import re
 import tempfile
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
-from plant_fmus.definition import PlantDefinition, fmi_name
 from fmu_controller.errors import BuildError
 from fmu_controller.fmi_build import FmuBuildSpec, build_fmu, render_script
+from plant_fmus.definition import PlantDefinition, fmi_name
 from plant_fmus.plants import get_plant
 
 __all__ = ["RUNTIME_TEMPLATE", "build_plant", "plant_script", "plant_build_spec", "plant_config",
@@ -107,8 +108,10 @@ def plant_script(definition: PlantDefinition, params: Mapping[str, Any] | None =
     template = expand_vector_statements(RUNTIME_TEMPLATE.read_text(encoding="utf-8"), definition.n)
     if template.count(_KERNEL_MARKER) != 1 or template.count(_CLASS_LINE) != 1:
         raise BuildError(f"{RUNTIME_TEMPLATE}: expected one kernel marker and one '{_CLASS_LINE}' line")
-    script = template.replace(_KERNEL_MARKER, "# plant kernel of '%s' (from %s)\n%s" % (
-        definition.name, definition.kernel.rhs.__module__, definition.kernel.source()))
+    script = template.replace(
+        _KERNEL_MARKER,
+        f"# plant kernel of '{definition.name}' (from {definition.kernel.rhs.__module__})\n"
+        f"{definition.kernel.source()}")
     script = script.replace(_CLASS_LINE, f"class {slave_class_name(definition)}(Fmi2Slave):")
     return render_script(script, plant_config(definition, params))
 

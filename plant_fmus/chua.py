@@ -35,8 +35,10 @@ Delay defaults: tau(t) = 0.1 + 0.1 sin t (d = 0.2, mu = 0.1).
 
 from __future__ import annotations
 
-from typing import Any, Mapping
+from collections.abc import Mapping
+from typing import Any
 
+from fmu_controller import paper
 from plant_fmus.definition import DelayProfile, Kernel, Parameter, PlantDefinition, SectorRegion, Signal
 
 __all__ = ["CHUA", "demo_reference"]
@@ -91,7 +93,7 @@ def demo_reference() -> dict[str, Any]:
     Keys: see :mod:`plant_fmus.plants` (the demo-scenario contract).
     """
     return {
-        "tracking": {"Ar": [[0.0, 1.0], [-4.0, -2.0]], "Br": [[0.0], [1.0]], "Cr": [[4.0, 0.0]], "T": 0.01, "k": 8.0},
+        "tracking": paper.tracking(),  # the paper's reference model (32), T and k = 8
         "nonlinearity": "sat(x1), global sector [0, 1]",
         "reference": {"kind": "sine", "params": {"offset": 1.0, "amplitude": 1.0, "omega": 0.5, "phase": 0.0}},
         "noise": {"amplitude": 0.01, "period": 0.01},
@@ -106,7 +108,8 @@ def demo_reference() -> dict[str, Any]:
 CHUA = PlantDefinition(
     name="chua",
     title="Chua's circuit (double scroll) in Lur'e form with delayed feedback",
-    description="x1' = alpha (x2 - m1 x1 - (m0-m1) sat x1) + kp (x1(t-tau) - x1) + u; x2' = x1 - x2 + x3; x3' = -beta x2",
+    description=("x1' = alpha (x2 - m1 x1 - (m0-m1) sat x1) + kp (x1(t-tau) - x1) + u; "
+                 "x2' = x1 - x2 + x3; x3' = -beta x2"),
     source=("Suykens, Curran, Vandewalle, Chua, IEEE TCAS-I 44(10):891-904, 1997; Yalcin, Suykens, Vandewalle, "
             "IJBC 11(6):1707-1722, 2001 (Lur'e form, alpha=9, beta=14.28, m0=-1/7, m1=2/7); "
             "delayed feedback term after Pyragas, Phys. Lett. A 170:421-428, 1992"),

@@ -33,14 +33,15 @@ Delay defaults: tau(t) = 0.1 + 0.1 sin t (d = 0.2, mu = 0.1).
 
 from __future__ import annotations
 
-from functools import lru_cache
-from typing import Any, Mapping
+from collections.abc import Mapping
+from functools import cache
+from typing import Any
 
 import numpy as np
 
+from fmu_controller.errors import InputError
 from plant_fmus import chua
 from plant_fmus.definition import DelayProfile, Kernel, Parameter, PlantDefinition, SectorRegion, Signal
-from fmu_controller.errors import InputError
 
 __all__ = ["CHUA_NETWORK", "DEFAULT_N", "make_chua_network", "ring_coupling", "demo_reference"]
 
@@ -116,7 +117,17 @@ def _unified_for(N: int):
     return chua_network_unified
 
 
-@lru_cache(maxsize=None)
+#: The largest network :func:`make_chua_network` builds.  The unified form holds dense n x n matrices
+#: (n = 3N): at N = 500 each is 18 MB; N = 100000 would need 720 GB each.  (A synthesis is already
+#: many minutes beyond n of about 30, see docs/performance.md.)
+MAX_NODES = 500
+
+
+def _dense_mb(N: int) -> float:
+    return (3 * N) ** 2 * 8 / 1e6
+
+
+@cache
 def make_chua_network(N: int = DEFAULT_N) -> PlantDefinition:
     """The network definition for ``N`` nodes (``n = 3N`` states).
 
@@ -127,6 +138,10 @@ def make_chua_network(N: int = DEFAULT_N) -> PlantDefinition:
     """
     if isinstance(N, bool) or not isinstance(N, (int, np.integer)) or N < 1:
         raise InputError(f"chua_network: expected a number of nodes N >= 1 (an integer), got {N!r}")
+    if N > MAX_NODES:
+        raise InputError(f"chua_network: expected at most {MAX_NODES} nodes (n = 3N <= {3 * MAX_NODES} states: the "
+                         f"unified form's dense n x n matrices stay within {_dense_mb(MAX_NODES):.0f} MB each), "
+                         f"got {N}")
     N = int(N)
     states = tuple(
         Signal(f"x{i + 1}_{j + 1}", f"node {i + 1}: {what}")

@@ -23,8 +23,10 @@ box, and warns when either fails.
 from __future__ import annotations
 
 import math
-from typing import Any, Mapping
+from collections.abc import Mapping
+from typing import Any
 
+from fmu_controller import paper
 from plant_fmus.definition import (
     DelayProfile,
     Kernel,
@@ -35,8 +37,8 @@ from plant_fmus.definition import (
     StateBound,
 )
 
-#: Sector bound of the paper for 0.1 <= x2 <= 6.
-H_PAPER = 16.0
+#: Sector bound of the paper for 0.1 <= x2 <= 6 (:data:`fmu_controller.paper.H`).
+H_PAPER = paper.H
 
 
 # Kernel: scalar code copied verbatim into the plant FMU (math only).
@@ -75,19 +77,7 @@ def cstr_nonlinearity(t, x, xd, u, w, c, xi, phi):
 
 def cstr_unified(p: Mapping[str, float]) -> dict[str, Any]:
     """Matrices of SPEC.md section 8 from the same parameters as :func:`cstr_rhs`."""
-    lam, beta, Da, m = p["lam"], p["beta"], p["Da"], p["m"]
-    ad = 1.0 / lam - 1.0
-    return {
-        "A": [[-1.0 / lam, 0.0], [0.0, -1.0 / lam - beta]],
-        "Ad": [[ad, 0.0], [0.0, ad]],
-        "Bp": [[Da], [m * Da]],
-        "Bu": [[0.0], [beta]],
-        "Bw": [[1.0], [1.0]],
-        "Cq": [[0.0, 1.0]],
-        "Cy": [[0.0, 1.0]],
-        "H": [H_PAPER],
-    }
-
+    return paper.cstr_matrices(lam=p["lam"], beta=p["beta"], Da=p["Da"], m=p["m"])
 
 
 def demo_reference() -> dict[str, Any]:
@@ -102,17 +92,17 @@ def demo_reference() -> dict[str, Any]:
     Keys: see :mod:`plant_fmus.plants` (the demo-scenario contract).
     """
     return {
-        "tracking": {"Ar": [[0.0, 1.0], [-4.0, -2.0]], "Br": [[0.0], [1.0]], "Cr": [[4.0, 0.0]], "T": 0.01, "k": 8.0,
-                     "gamma": 0.826},
+        "tracking": paper.tracking(paper.KS_DEFAULT, gamma=paper.GAMMA),
         "nonlinearity": "(1 - x1) exp(x2/(1 + x2/gamma0)) in x2, sector [0, 16] assumed for 0.1 <= x2 <= 6",
-        "reference": {"kind": "sine", "params": {"offset": 3.0, "amplitude": 1.0, "omega": 0.5, "phase": 0.0}},
-        "noise": {"amplitude": 0.01, "period": 0.01},
+        "reference": {"kind": "sine", "params": dict(paper.SINE_REFERENCE)},
+        "noise": {"amplitude": paper.NOISE_AMPLITUDE, "period": paper.NOISE_PERIOD},
         "stop": 40.0,
         "step": 0.001,
         "transient": 5.0,
         "plant_start": {},
-        "region": {"plant.x[2]": [0.1, 6.0]},
+        "region": {"plant.x[2]": list(paper.X2_RANGE)},
     }
+
 
 CSTR = PlantDefinition(
     name="cstr",
@@ -127,19 +117,19 @@ CSTR = PlantDefinition(
     disturbances=(Signal("w", "process noise, enters x1' and x2'"),),
     outputs=(Signal("y", "measured output y = x2 (dimensionless temperature)"),),
     parameters=(
-        Parameter("gamma0", 20.0, "1", "dimensionless activation energy", lower=0.0, strict=True),
-        Parameter("m", 8.0, "1", "dimensionless heat of reaction (multiplies Da f in x2')"),
-        Parameter("Da", 0.072, "1", "Damkoehler number"),
-        Parameter("beta", 0.3, "1", "dimensionless heat transfer coefficient"),
-        Parameter("lam", 0.8, "1", "recycle coefficient (1/lam - 1 weights the recycled, delayed state)",
+        Parameter("gamma0", paper.GAMMA0, "1", "dimensionless activation energy", lower=0.0, strict=True),
+        Parameter("m", paper.M, "1", "dimensionless heat of reaction (multiplies Da f in x2')"),
+        Parameter("Da", paper.DA, "1", "Damkoehler number"),
+        Parameter("beta", paper.BETA, "1", "dimensionless heat transfer coefficient"),
+        Parameter("lam", paper.LAM, "1", "recycle coefficient (1/lam - 1 weights the recycled, delayed state)",
                   lower=0.0, strict=True),
     ),
     kernel=Kernel(cstr_constants, cstr_rhs, cstr_output, cstr_nonlinearity),
     unified=cstr_unified,
     region=SectorRegion(
-        bounds=(StateBound(1, 0.0, 1.0), StateBound(2, 0.1, 6.0)),
+        bounds=(StateBound(1, *paper.X1_RANGE), StateBound(2, *paper.X2_RANGE)),
         note="0 <= x1 <= 1 (physical), 0.1 <= x2 <= 6 (paper, after Liu and Chiang 2012), and 0 <= f/x2 <= 16",
     ),
-    delay=DelayProfile(tau0=0.1, tau1=0.1, omega=1.0),
+    delay=DelayProfile(tau0=paper.TAU0, tau1=paper.TAU1, omega=paper.OMEGA),
     internal_step=0.01,
 )

@@ -63,9 +63,10 @@ from __future__ import annotations
 import inspect
 import math
 import textwrap
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from enum import Enum
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -158,6 +159,9 @@ class Parameter:
 DELAY_PARAMETERS = ("tau0", "tau1", "omega")
 #: The internal fixed step of the plant FMU's RK4 integrator.
 INTERNAL_STEP = "internal_step"
+#: The memory bound of a plant FMU's delay history (the same number as ``_MAX_HISTORY_BYTES`` in
+#: plant_fmus/runtime/plant_slave.py, which checks start values set at run time).
+MAX_HISTORY_BYTES = 256 * 1024 * 1024
 
 
 @dataclass(frozen=True)
@@ -184,7 +188,7 @@ class DelayProfile:
             )
 
     @classmethod
-    def from_params(cls, p: Mapping[str, float]) -> "DelayProfile":
+    def from_params(cls, p: Mapping[str, float]) -> DelayProfile:
         return cls(float(p["tau0"]), float(p["tau1"]), float(p["omega"]))
 
     @property
@@ -251,7 +255,8 @@ class SectorRegion:
     def sampling_box(self, n: int) -> list[tuple[float, float]]:
         if self.sample_box is not None:
             if len(self.sample_box) != n:
-                raise DimensionError(f"region sample_box: expected {n} ranges (one per state), got {len(self.sample_box)}")
+                raise DimensionError(
+                    f"region sample_box: expected {n} ranges (one per state), got {len(self.sample_box)}")
             return [tuple(map(float, r)) for r in self.sample_box]  # type: ignore[misc]
         box = self.box(n)
         for i, (lo, hi) in enumerate(box):
@@ -345,7 +350,8 @@ class PlantDefinition:
         names = [p.name for p in self.all_parameters()]
         dup = sorted({n for n in names if names.count(n) > 1})
         if dup:
-            raise InputError(f"plant {self.name}: parameter names must be unique (and not {', '.join(DELAY_PARAMETERS)}, "
+            raise InputError(f"plant {self.name}: parameter names must be unique "
+                             f"(and not {', '.join(DELAY_PARAMETERS)}, "
                              f"x0[i], x0_slope[i], {INTERNAL_STEP}); duplicated: {', '.join(dup)}")
         for p in self.parameters:
             if not p.name.isidentifier():
@@ -408,8 +414,19 @@ class PlantDefinition:
                     f"plant {self.name}: unknown parameter {key!r}; expected one of {', '.join(params)}"
                 )
             values[key] = params[key].check(val, where=f"plant {self.name}: ")
-        DelayProfile.from_params(values)  # cross-check tau0 >= |tau1|
+        delay = DelayProfile.from_params(values)  # cross-check tau0 >= |tau1|
+        self._check_history(delay.d, float(values[INTERNAL_STEP]))
         return values
+
+    def _check_history(self, dmax: float, h: float) -> None:
+        """The FMU's delay history (``2 d / internal_step`` slots) within :data:`MAX_HISTORY_BYTES`."""
+        slot = 32 + 3 * (56 + 32 * self.n)  # as plant_fmus/runtime/plant_slave.py counts a slot
+        if h > 0 and (2 * math.ceil(dmax / h) + 16) * slot > MAX_HISTORY_BYTES:
+            most = (MAX_HISTORY_BYTES // slot - 16) // 2 * h
+            raise InputError(
+                f"plant {self.name}: parameters tau0, tau1, internal_step: tau0 + |tau1| = {dmax:g} at "
+                f"internal_step = {h:g} needs a delay history of more than {MAX_HISTORY_BYTES >> 20} MiB; "
+                f"expected tau0 + |tau1| <= {most:.6g} (or a larger internal_step)")
 
     def physical(self, values: Mapping[str, float]) -> dict[str, float]:
         """The plant's own parameters (what ``kernel.constants`` and ``unified`` receive)."""
@@ -462,7 +479,9 @@ class PlantDefinition:
                                  [float(v) for v in u], [float(v) for v in w], c, xi, phi)
         return np.array(xi), np.array(phi)
 
-    def initial_function(self, params: Mapping[str, Any] | None = None, t0: float = 0.0) -> Callable[[float], np.ndarray]:
+    def initial_function(
+        self, params: Mapping[str, Any] | None = None, t0: float = 0.0
+    ) -> Callable[[float], np.ndarray]:
         """``s -> x0 + x0_slope (s - t0)``, the history on [t0 - d, t0]."""
         v = self.parameter_values(params)
         x0 = np.array([v[fmi_name("x0", i + 1)] for i in range(self.n)])

@@ -47,7 +47,8 @@ p*.  For ``p < 0`` the bound can fail (f is even): the region is p >= 0.
 from __future__ import annotations
 
 import math
-from typing import Any, Mapping
+from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
 
@@ -77,7 +78,7 @@ def grn_constants(p):
 
 
 def grn_rhs(t, x, xd, u, w, c, dx):
-    a, cc, b, alpha, alpha0, ms, ps, fs = c
+    a, cc, b, alpha, alpha0, ms, ps, _fs = c
     # concentrations (true model); x holds deviations from the equilibrium
     pd1 = xd[3] + ps
     pd2 = xd[4] + ps

@@ -38,8 +38,10 @@ Delay defaults: tau(t) = 0.1 + 0.1 sin t (d = 0.2, mu = 0.1), as the CSTR.
 from __future__ import annotations
 
 import math
-from typing import Any, Mapping
+from collections.abc import Mapping
+from typing import Any
 
+from fmu_controller import paper
 from plant_fmus.definition import DelayProfile, Kernel, Parameter, PlantDefinition, SectorRegion, Signal
 
 __all__ = ["MANIPULATOR", "sector_bound", "demo_reference"]
@@ -118,7 +120,7 @@ def demo_reference() -> dict[str, Any]:
     Keys: see :mod:`plant_fmus.plants` (the demo-scenario contract).
     """
     return {
-        "tracking": {"Ar": [[0.0, 1.0], [-4.0, -2.0]], "Br": [[0.0], [1.0]], "Cr": [[4.0, 0.0]], "T": 0.01, "k": 8.0},
+        "tracking": paper.tracking(),  # the paper's reference model (32), T and k = 8
         "nonlinearity": "q - sin q (loop-transformed sin), global sector [0, 1.2172]",
         "reference": {"kind": "table", "params": {"times": [0.0, 10.0, 20.0, 30.0], "values": [1.0, 2.0, -1.0, 0.5]}},
         "noise": {"amplitude": 0.01, "period": 0.01},

@@ -17,7 +17,9 @@ scenario of ``hinf-cosim demo --plant NAME`` (:func:`demo_scenario`).  Its keys
     reference model ``Ar``, ``Br``, ``Cr`` and design ``T``, ``k``, optional
     ``gamma``.  ``Cr`` is the row of ONE output and ``T`` a scalar weight: every
     plant output tracks the same reference, so the problem stacks ``Cr`` l times
-    and uses ``T I_l``; ``examples/<plant>.toml`` holds the same data (tested).
+    and uses ``T I_l``; ``examples/<plant>.toml`` is generated from it
+    (``python -m hinf_cosim.examples write``; a test fails when the file drifts).
+    The paper's reference model and design data are ``fmu_controller.paper.tracking()``.
 ``nonlinearity``
     one line for the gallery table.
 ``reference``
@@ -38,8 +40,8 @@ from __future__ import annotations
 import importlib
 import operator
 
-from plant_fmus.definition import PlantDefinition
 from fmu_controller.errors import InputError
+from plant_fmus.definition import PlantDefinition
 
 __all__ = ["PLANTS", "SIZED", "plant_names", "get_plant", "size_option", "default_size", "demo_scenario"]
 

@@ -21,16 +21,19 @@ build time; their values are tunable parameters ``times[i]``, ``values[i]``.
 
 from __future__ import annotations
 
+import itertools
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from enum import Enum
 from importlib import resources
 from pathlib import Path
 from types import MappingProxyType
-from typing import Any, Mapping
+from typing import Any
 
+from fmu_controller import paper
 from fmu_controller.errors import InputError
-from fmu_controller.fmi_build import FmuBuildSpec, build_fmu, render_script
+from fmu_controller.fmi_build import DefaultExperiment, FmuBuildSpec, build_fmu, render_script
 
 __all__ = ["SourceKind", "SourceSpec", "build_source", "source_build_spec", "parse_source_params", "DEFAULTS"]
 
@@ -43,11 +46,11 @@ class SourceKind(Enum):
     NOISE = "noise"
 
 
-#: Default parameters per kind (paper eq. 33, eq. 34, noise amplitude 0.01).
+#: Default parameters per kind (paper eq. 33, eq. 34, noise amplitude 0.01: :mod:`fmu_controller.paper`).
 DEFAULTS: dict[SourceKind, dict[str, Any]] = {
-    SourceKind.SINE: {"amplitude": 1.0, "omega": 0.5, "phase": 0.0, "offset": 3.0},
-    SourceKind.TABLE: {"times": (0.0, 8.0, 16.0, 24.0, 32.0), "values": (1.0, 2.0, 3.0, 4.0, 2.0)},
-    SourceKind.NOISE: {"amplitude": 0.01, "period": 0.01, "seed": 0},
+    SourceKind.SINE: dict(paper.SINE_REFERENCE),
+    SourceKind.TABLE: {"times": paper.STAIRCASE_TIMES, "values": paper.STAIRCASE_VALUES},
+    SourceKind.NOISE: {"amplitude": paper.NOISE_AMPLITUDE, "period": paper.NOISE_PERIOD, "seed": 0},
 }
 
 _DESCRIPTIONS = {
@@ -97,11 +100,13 @@ def _validated(kind: SourceKind, p: dict[str, Any]) -> dict[str, Any]:
         if not times:
             raise InputError("parameter times: expected at least one breakpoint")
         if len(times) != len(values):
-            raise InputError(f"table source: expected as many values as times, got {len(times)} times and {len(values)} values")
-        if any(b < a for a, b in zip(times, times[1:])):
+            raise InputError(
+                f"table source: expected as many values as times, got {len(times)} times and {len(values)} values"
+            )
+        if any(b < a for a, b in itertools.pairwise(times)):
             raise InputError(f"parameter times: expected nondecreasing breakpoints, got {list(times)}")
         return {"times": times, "values": values}
-    out = {}
+    out: dict[str, Any] = {}
     for name, value in p.items():
         if name == "seed":
             if isinstance(value, bool) or not isinstance(value, int) or value < 0 or value > 2**31 - 1:
@@ -143,7 +148,9 @@ def parse_source_params(kind: SourceKind, assignments: list[str]) -> dict[str, A
         if not sep or not name or not raw:
             raise InputError(f"--param {text!r}: expected NAME=VALUE, e.g. amplitude=0.5")
         if name not in known:
-            raise InputError(f"--param {name}: unknown parameter of the {kind.value} source; expected one of {', '.join(known)}")
+            raise InputError(
+                f"--param {name}: unknown parameter of the {kind.value} source; expected one of {', '.join(known)}"
+            )
         try:
             if name == "seed":
                 out[name] = int(raw)
@@ -152,7 +159,8 @@ def parse_source_params(kind: SourceKind, assignments: list[str]) -> dict[str, A
             else:
                 out[name] = float(raw)
         except ValueError as exc:
-            what = "an integer" if name == "seed" else ("comma-separated numbers" if isinstance(known[name], tuple) else "a number")
+            what = ("an integer" if name == "seed"
+                    else ("comma-separated numbers" if isinstance(known[name], tuple) else "a number"))
             raise InputError(f"--param {name}={raw}: expected {what}") from exc
     return out
 
@@ -167,7 +175,8 @@ def source_build_spec(spec: SourceSpec) -> FmuBuildSpec:
     config: dict[str, Any] = {"kind": spec.kind.value}
     if spec.kind is SourceKind.SINE:
         config["output_description"] = "y = offset + amplitude sin(omega t + phase)"
-        config["parameters"] = [[name, p[name], "tunable", _DESCRIPTIONS[name]] for name in ("amplitude", "omega", "phase", "offset")]
+        config["parameters"] = [[name, p[name], "tunable", _DESCRIPTIONS[name]]
+                                for name in ("amplitude", "omega", "phase", "offset")]
         description = (f"Sine source y = {p['offset']:g} + {p['amplitude']:g} sin({p['omega']:g} t + {p['phase']:g}) "
                        "(defaults: paper eq. 33)")
     elif spec.kind is SourceKind.TABLE:
@@ -194,6 +203,7 @@ def source_build_spec(spec: SourceSpec) -> FmuBuildSpec:
         script=render_script(_template(), config),
         dependencies={"y": []},
         description=description,
+        default_experiment=DefaultExperiment(),
     )
 
 

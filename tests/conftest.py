@@ -2,11 +2,20 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
 
-from tests.support.closed_form_fmus import build_test_fmus
+# One BLAS thread, set before numpy is first imported (the import below is the suite's first;
+# subprocesses inherit it).  The suite's matrices are small (the largest LMI blocks are a few hundred
+# rows), where OpenBLAS threads gain nothing, and on shared cores its spinning threads slow every
+# synthesis down: measured on 2 shared cores (load 8-10), the quick suite took 280 s with the default
+# threads and 120 s with one; the gallery-plant syntheses 36 s and 5 s.  An explicit setting wins.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+from tests.support.closed_form_fmus import build_test_fmus  # noqa: E402 - after the thread setting
 
 
 # ---- orchestrator -------------------------------------------------------------------------------
@@ -30,18 +39,16 @@ import numpy as _np
 
 
 def paper_controller_spec(k: int = 8):
-    """ControllerSpec with the paper's printed gains (SPEC.md section 8) and the reference
-    model of examples/cstr.toml (eq. 32).  Built directly, independent of the synthesis code."""
+    """ControllerSpec with the paper's printed gains (SPEC.md section 8) and its reference
+    model (eq. 32), from :mod:`fmu_controller.paper`.  Built directly, independent of the synthesis code."""
+    from fmu_controller import paper
     from fmu_controller.controller_file import ControllerSpec
 
-    gains = {
-        8: ([[-142.4924, -157.075]], [[581.1610, 17.8439]]),
-        15: ([[-157.3569, -171.7296]], [[641.8698, 18.0441]]),
-    }[k]
+    K1, K2 = paper.PAPER_GAINS[k]
     return ControllerSpec(
-        K1=_np.array(gains[0]), K2=_np.array(gains[1]),
-        Ar=_np.array([[0.0, 1.0], [-4.0, -2.0]]), Br=_np.array([[0.0], [1.0]]), Cr=_np.array([[4.0, 0.0]]),
-        gamma=0.826, k=float(k),
+        K1=_np.array([K1]), K2=_np.array([K2]),
+        Ar=_np.array(paper.AR), Br=_np.array(paper.BR), Cr=_np.array(paper.CR),
+        gamma=paper.GAMMA, k=float(k),
     )
 
 
@@ -161,10 +168,10 @@ def open_fmu():
             pass
 
 
-# ---- plants of issue 5: manipulator, chua, chua_network, grn ----------------------------------
+# ---- the gallery plants: manipulator, chua, chua_network, grn ---------------------------------
 
 @pytest.fixture(scope="session")
-def issue5_plant_fmu(tmp_path_factory):
+def gallery_plant_fmu(tmp_path_factory):
     """Factory ``name -> Path`` of the plant FMU at default parameters, each built once per session.
 
     ``"chua_network_n2"`` is the two-node network (``make_chua_network(2)``), the size the tests use.
@@ -173,7 +180,7 @@ def issue5_plant_fmu(tmp_path_factory):
     from plant_fmus.chua_network import make_chua_network
     from fmu_controller.fmi_build import build_fmu
 
-    root = tmp_path_factory.mktemp("issue5_plants")
+    root = tmp_path_factory.mktemp("gallery_plants")
     cache: dict[str, Path] = {}
 
     def get(name: str) -> Path:

@@ -21,7 +21,9 @@ a non-finite input or parameter, a negative or non-finite step, a step that
 does not start where the previous one ended, or a call out of order is logged
 with status error and makes fmi2DoStep return fmi2Discard; the instance stays
 usable.  While a non-finite input is pending, fmi2GetReal returns the outputs
-last computed from finite values.
+last computed from finite values.  Bytes that are not a saved state of this
+controller (garbage, another FMU's state) are refused with status error and
+leave the instance as it was; the next fmi2DoStep returns fmi2Discard.
 
 Imports pythonfmu and the standard library only -- not even numpy: an
 embedded interpreter that has imported numpy aborts at process exit in
@@ -36,10 +38,12 @@ import math
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
 from pythonfmu.enums import Fmi2Status
 
-BUILD_CONFIG = {}  # replaced at build time by fmu_controller.fmi_build.render_script
+BUILD_CONFIG: dict = {}  # replaced at build time by fmu_controller.fmi_build.render_script
 
 _INSTANTIATED, _INIT, _STEP, _TERMINATED = 0, 1, 2, 3
 _PHASE_NAMES = ("instantiated", "initialization mode", "step mode", "terminated")
+#: The key of the marker _fmu_state_from_bytes returns for bytes that are not a saved state.
+_CORRUPT = "__corrupt_state__"
 
 
 def _matmul(a, b):
@@ -55,7 +59,7 @@ def _expm(a):
     """
     size = len(a)
     norm = max((sum(abs(a[i][j]) for i in range(size)) for j in range(size)), default=0.0)
-    s = max(0, int(math.ceil(math.log2(norm / 0.5)))) if norm > 0.5 else 0
+    s = max(0, math.ceil(math.log2(norm / 0.5))) if norm > 0.5 else 0
     scale = 2.0 ** -s
     b = [[x * scale for x in row] for row in a]
     eye = [[1.0 if i == j else 0.0 for j in range(size)] for i in range(size)]
@@ -112,7 +116,7 @@ def _make_kernels(n, m, nr, p, l, X, R, Y, U, YR, E, XR):
     for i in range(nr):
         terms = dot("g", i * nr, zs) + dot("g", gam + i * p, rs)
         adv.append(f"    v[{XR + i}] = " + (" + ".join(terms) or "0.0"))
-    namespace = {}
+    namespace: dict = {}
     exec("\n".join(out) + "\n\n" + "\n".join(adv) + "\n", namespace)  # source built from integers only
     return namespace["outputs"], namespace["advance"]
 
@@ -146,7 +150,8 @@ class HinfController(Fmi2Slave):
         for i in range(l):
             specs.append((f"y[{i + 1}]", Fmi2Causality.input, None, f"measured plant output y{i + 1}"))
         for i in range(m):
-            specs.append((f"u[{i + 1}]", Fmi2Causality.output, None, f"control input u{i + 1} = (K1 x + K2 xr)_{i + 1}"))
+            specs.append((f"u[{i + 1}]", Fmi2Causality.output, None,
+                          f"control input u{i + 1} = (K1 x + K2 xr)_{i + 1}"))
         for i in range(l):
             specs.append((f"yr[{i + 1}]", Fmi2Causality.output, None, f"reference output yr{i + 1} = (Cr xr)_{i + 1}"))
         for i in range(l):
@@ -206,7 +211,7 @@ class HinfController(Fmi2Slave):
         # phase change, restored state) must be looked at first.
         self._fast_dt = None
         self._g = ()
-        self._cache = {}
+        self._cache: dict[float, tuple] = {}
         self._xr_next = [0.0] * nr
         self._apply_parameters()
         self._reset_reference_state()
@@ -302,7 +307,8 @@ class HinfController(Fmi2Slave):
     # ------------------------------------------------------------------ FMI
     def setup_experiment(self, start_time, stop_time=None, tolerance=None):
         if self._phase != _INSTANTIATED:
-            self._fault = f"fmi2SetupExperiment called in {_PHASE_NAMES[self._phase]}; expected right after instantiation"
+            self._fault = (f"fmi2SetupExperiment called in {_PHASE_NAMES[self._phase]}; "
+                           "expected right after instantiation")
             self._fast_dt = None
             self.log(self._fault, Fmi2Status.error)
             return
@@ -319,7 +325,8 @@ class HinfController(Fmi2Slave):
 
     def exit_initialization_mode(self):
         if self._phase != _INIT:
-            self._fault = f"fmi2ExitInitializationMode called in {_PHASE_NAMES[self._phase]}; expected initialization mode"
+            self._fault = (f"fmi2ExitInitializationMode called in {_PHASE_NAMES[self._phase]}; "
+                           "expected initialization mode")
             self._fast_dt = None
             self.log(self._fault, Fmi2Status.error)
             return
@@ -395,7 +402,8 @@ class HinfController(Fmi2Slave):
         if step_size != self._fast_dt and not self._check_step(current_time, step_size):
             return False
         t = self._t
-        if current_time != t and abs(current_time - t) > 1e-9 * (1.0 + abs(t)):
+        # t is a float in step mode (set by exit_initialization_mode or _check_step)
+        if current_time != t and abs(current_time - t) > 1e-9 * (1.0 + abs(t)):  # type: ignore[arg-type]
             return self._error(f"fmi2DoStep: currentCommunicationPoint = {current_time!r}; expected {t!r} "
                                "(the end of the previous step, or a restored FMU state)")
         if self._kernels is not None:
@@ -438,12 +446,37 @@ class HinfController(Fmi2Slave):
             "fault": self._fault,
         }
 
+    @staticmethod
+    def _fmu_state_from_bytes(state):
+        # fmi2DeSerializeFMUstate: an exception here would be fmi2Fatal; bytes that are not a saved state
+        # become a marker that _set_fmu_state refuses with an error (the next fmi2DoStep is discarded).
+        try:
+            return Fmi2Slave._fmu_state_from_bytes(state)  # pythonfmu's own reader (JSON)
+        except (ValueError, TypeError, AttributeError, RecursionError) as exc:
+            return {_CORRUPT: f"{type(exc).__name__}: {exc}"}
+
     def _set_fmu_state(self, state):
-        self._v = [float(x) for x in state["v"]]
-        self._t = None if state["t"] is None else float(state["t"])
-        self._phase = int(state["phase"])
-        self._bad = {int(vr): float(x) for vr, x in state["bad"]}
-        self._fault = state["fault"]
+        # Everything is read and checked before anything is assigned: a foreign or corrupt state leaves the
+        # instance as it was, logs an error and makes the next fmi2DoStep return fmi2Discard.
+        try:
+            if not isinstance(state, dict) or _CORRUPT in state:
+                raise ValueError(state.get(_CORRUPT) if isinstance(state, dict) else "not a mapping")
+            v = [float(x) for x in state["v"]]
+            t = None if state["t"] is None else float(state["t"])
+            phase = int(state["phase"])
+            bad = {int(vr): float(x) for vr, x in state["bad"]}
+            fault = state["fault"]
+            if len(v) != len(self._v) or phase not in range(len(_PHASE_NAMES)):
+                raise ValueError(f"{len(v)} values and phase {phase}; expected {len(self._v)} values "
+                                 f"and a phase 0..{len(_PHASE_NAMES) - 1}")
+            if any(not 0 <= vr < len(v) for vr in bad) or not (fault is None or isinstance(fault, str)):
+                raise ValueError("bad value references or fault")
+        except (ValueError, TypeError, KeyError, AttributeError, RecursionError, OverflowError) as exc:
+            self._fault = f"fmi2SetFMUstate: not a state of this controller FMU ({type(exc).__name__}: {exc}); ignored"
+            self._fast_dt = None
+            self.log(self._fault, Fmi2Status.error)
+            return
+        self._v, self._t, self._phase, self._bad, self._fault = v, t, phase, bad, fault
         self._pdirty = True
         self._fast_dt = None
         self._stale = True

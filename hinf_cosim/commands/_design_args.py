@@ -6,11 +6,13 @@ import argparse
 import json
 import math
 import re
-from typing import Any, Mapping
+import sys
+from collections.abc import Mapping
+from typing import Any
 
-from fmu_controller.problem import TrackingProblem, load_problem
-from fmu_controller.synthesis import SolveOptions, Solver
 from fmu_controller.errors import InputError
+from fmu_controller.problem import GAMMA_MAX, GAMMA_MIN, TrackingProblem, check_gamma, check_k, load_problem
+from fmu_controller.synthesis import LMIReport, ResultStatus, SolveOptions, Solver
 
 #: Values that start with a minus sign and continue like numbers (a gain row such as
 #: "-142.49,-157.08") are option *values*, not options; argparse's default only accepts
@@ -39,17 +41,27 @@ def positive_float(name: str):
     return convert
 
 
+def gamma_level(text: str) -> float:
+    """argparse ``type`` of ``--gamma``: a number in the supported range (``GAMMA_MIN`` .. ``GAMMA_MAX``)."""
+    value = positive_float("gamma")(text)
+    try:
+        return check_gamma(value, "--gamma")
+    except InputError as exc:
+        raise argparse.ArgumentTypeError(str(exc).removeprefix("--gamma: ")) from None
+
+
 def add_design_arguments(parser: argparse.ArgumentParser, *, optimal_help: str) -> None:
     """``--k``, ``--gamma | --optimal``, ``--solver``, ``--no-fallback``, ``--json``."""
     parser.add_argument("problem", help="problem file (TOML with [plant], [reference], [design])")
     parser.add_argument("--k", type=positive_float("k"), default=None, metavar="K",
                         help="scaling factor k > 0 of v = [w; r/k] (overrides [design] k)")
     group = parser.add_mutually_exclusive_group()
-    group.add_argument("--gamma", type=positive_float("gamma"), default=None, metavar="G",
-                       help="attenuation level to check (overrides [design] gamma)")
+    group.add_argument("--gamma", type=gamma_level, default=None, metavar="G",
+                       help=f"attenuation level to check, in [{GAMMA_MIN:g}, {GAMMA_MAX:g}] (overrides [design] gamma)")
     group.add_argument("--optimal", action="store_true", help=optimal_help)
     parser.add_argument("--solver", choices=[s.value for s in Solver], default=SolveOptions().solver.value,
-                        help=f"SDP solver tried first (default: {SolveOptions().solver.value}); the others follow if it fails")
+                        help=f"SDP solver tried first (default: {SolveOptions().solver.value}); "
+                             "the others follow if it fails")
     parser.add_argument("--no-fallback", action="store_true", help="do not try another solver when the first fails")
     parser.add_argument("-o", "--output", default=None, metavar="controller.json",
                         help="write a controller file (gains, reference model, problem, certificate) if certified")
@@ -58,6 +70,8 @@ def add_design_arguments(parser: argparse.ArgumentParser, *, optimal_help: str) 
 
 def load_with_overrides(args: argparse.Namespace) -> TrackingProblem:
     """The problem file with ``--k`` / ``--gamma`` applied."""
+    if args.k is not None:
+        check_k(args.k, "--k")
     problem = load_problem(args.problem)
     return problem.with_design(k=args.k, gamma=args.gamma)
 
@@ -70,10 +84,16 @@ def _fmt(x: Any) -> str:
     return "-" if x is None else f"{x:.6g}"
 
 
+def fmt_exact(x: Any) -> str:
+    """A level or gain entry with every digit (``repr``): what is printed reproduces the check bit for bit."""
+    return "-" if x is None else repr(float(x))
+
+
 def _rows(rows: Any) -> str:
+    """Gain rows with every digit, so ``certify --gains "<these rows>"`` checks exactly the gain reported."""
     if rows is None:
         return "-"
-    return "; ".join(" ".join(f"{v:.6g}" for v in row) for row in rows)
+    return "; ".join(" ".join(fmt_exact(v) for v in row) for row in rows)
 
 
 def print_human(title: str, d: Mapping[str, Any], lines: list[tuple[str, str]]) -> None:
@@ -101,3 +121,10 @@ def require_output_ok(path: str | None) -> None:
 
 
 _fmt_num = _fmt
+
+
+def say_solver_failed(command: str, status: ResultStatus, report: LMIReport | None) -> None:
+    """One stderr line when every solver failed, carrying what the solvers said (exit 1 follows)."""
+    if status is ResultStatus.SOLVER_FAILED:
+        said = "; ".join(report.attempts) if report is not None and report.attempts else "no solver answered"
+        print(f"hinf-cosim {command}: solver failed: {said}", file=sys.stderr)

@@ -6,11 +6,12 @@ import argparse
 import json
 import math
 from pathlib import Path
+from typing import Any
 
-from plant_fmus.build import build_plant
 from fmu_controller.errors import InputError
-from plant_fmus.plants import SIZED, default_size, get_plant, plant_names, size_option
 from hinf_cosim.exit_codes import ExitCode
+from plant_fmus.build import build_plant
+from plant_fmus.plants import SIZED, default_size, get_plant, plant_names, size_option
 
 _HELP = """\
 Build a plant FMU: the plant's TRUE nonlinear delay differential equation,
@@ -105,7 +106,7 @@ def run(args: argparse.Namespace) -> int:
     path = build_plant(definition.name, output, params, size=size)
     model = definition.unified_model(values)
     option = size_option(definition.name)
-    summary = {
+    summary: dict[str, Any] = {
         "plant": definition.name,
         "fmu": str(path),
         "n": definition.n,

@@ -6,8 +6,8 @@ import argparse
 import json
 from pathlib import Path
 
-from plant_fmus.sources import DEFAULTS, SourceKind, SourceSpec, build_source, parse_source_params
 from hinf_cosim.exit_codes import ExitCode
+from plant_fmus.sources import DEFAULTS, SourceKind, SourceSpec, build_source, parse_source_params
 
 
 def _defaults_text() -> str:
@@ -37,6 +37,7 @@ examples:
   hinf-cosim build-source sine -o r_sine.fmu
   hinf-cosim build-source table -o r_steps.fmu --param times=0,10 --param values=1,2
   hinf-cosim build-source noise -o w.fmu --param amplitude=0.01 --param seed=7
+  hinf-cosim build-source sine -o r_sine_native.fmu --native     # C, no Python at run time
 """
 
 
@@ -50,6 +51,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                         help="override a parameter (repeatable); lists comma separated")
     parser.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
+    parser.add_argument("--native", action="store_true",
+                        help="build a native FMU: C compiled now with $CC (else cc), no Python at run time; "
+                             "same variables and outputs (the noise draws the same sequence for the same seed)")
     parser.set_defaults(func=run)
 
 
@@ -57,7 +61,12 @@ def run(args: argparse.Namespace) -> int:
     kind = SourceKind(args.kind)
     spec = SourceSpec(kind, parse_source_params(kind, args.param))
     output = args.output if args.output is not None else Path(f"{kind.value}.fmu")
-    path = build_source(spec, output)
+    if args.native:
+        from plant_fmus.native_sources import build_native_source
+
+        path = build_native_source(spec, output)
+    else:
+        path = build_source(spec, output)
     params = {k: list(v) if isinstance(v, tuple) else v for k, v in spec.params.items()}
     if args.json:
         print(json.dumps({"fmu": str(path), "kind": kind.value, "parameters": params}))

@@ -8,15 +8,25 @@ import re
 
 import numpy as np
 
-from hinf_cosim.commands._design_args import (
-    _fmt_num, accept_negative_values, add_design_arguments, load_with_overrides, print_human, print_json,
-    require_output_ok, solve_options,
-)
 from fmu_controller.controller_file import load_controller, save_controller
+from fmu_controller.errors import InputError
+from fmu_controller.model import check_magnitude
 from fmu_controller.problem import TrackingProblem
 from fmu_controller.synthesis import CertifyOptions, certification_to_controller_spec, certify
-from fmu_controller.errors import InputError
+from hinf_cosim.commands._design_args import (
+    _fmt_num,
+    accept_negative_values,
+    add_design_arguments,
+    fmt_exact,
+    load_with_overrides,
+    print_human,
+    print_json,
+    require_output_ok,
+    say_solver_failed,
+    solve_options,
+)
 from hinf_cosim.exit_codes import ExitCode
+from hinf_cosim.outputs import check_output_file
 
 log = logging.getLogger(__name__)
 
@@ -25,7 +35,9 @@ Certify a given state feedback u = K1 x + K2 xr with Theorem 1 (LMIs (15)+(8)):
 at the gamma of --gamma or the file's [design] gamma, or, with --optimal (or no
 gamma anywhere), find the smallest gamma Theorem 1 certifies for that K.  The
 LMIs are re-evaluated with numpy at the solver's point; only a positive margin
-is "certified".
+is "certified".  The --optimal level is confirmed by feasibility: --gamma at it
+certifies, 0.99 times it does not (docs/certificate.md).  Levels must lie in
+the supported range [1e-06, 1e+06].
 
 The gain comes from a controller file (--controller) or from --gains: the full
 K = [K1 K2], one row per control input, rows separated by ';', entries by
@@ -75,6 +87,7 @@ def parse_gains(text: str, m: int, N: int, n: int) -> np.ndarray:
     K = np.array(parsed, dtype=float)
     if not np.all(np.isfinite(K)):
         raise InputError(f"--gains: expected finite numbers, got {text!r}")
+    check_magnitude(K, "--gains")
     return K
 
 
@@ -93,17 +106,22 @@ def _gain(args: argparse.Namespace, problem: TrackingProblem) -> np.ndarray:
     spec = load_controller(args.controller)
     if spec.K1.shape != (m, n) or spec.K2.shape != (m, nr):
         raise InputError(
-            f"{args.controller}: K1 is {spec.K1.shape[0]}x{spec.K1.shape[1]} and K2 {spec.K2.shape[0]}x{spec.K2.shape[1]}; "
+            f"{args.controller}: K1 is {spec.K1.shape[0]}x{spec.K1.shape[1]} "
+            f"and K2 {spec.K2.shape[0]}x{spec.K2.shape[1]}; "
             f"expected {m}x{n} and {m}x{nr} for {args.problem}"
         )
     ref = problem.reference
-    if spec.Ar.shape != ref.Ar.shape or not (np.allclose(spec.Ar, ref.Ar) and np.allclose(spec.Br, ref.Br) and np.allclose(spec.Cr, ref.Cr)):
-        log.warning("%s: its reference model differs from the problem's; certifying K with the problem's", args.controller)
+    if spec.Ar.shape != ref.Ar.shape or not (
+        np.allclose(spec.Ar, ref.Ar) and np.allclose(spec.Br, ref.Br) and np.allclose(spec.Cr, ref.Cr)
+    ):
+        log.warning("%s: its reference model differs from the problem's; certifying K with the problem's",
+                    args.controller)
     return np.hstack([spec.K1, spec.K2])
 
 
 def run(args: argparse.Namespace) -> int:
     require_output_ok(args.output)
+    check_output_file(args.output)  # before the work: a directory, symlink or unwritable place is refused
     problem = load_with_overrides(args)
     K = _gain(args, problem)
     result = certify(problem, K, CertifyOptions(optimal=args.optimal, solve=solve_options(args)))
@@ -124,9 +142,10 @@ def run(args: argparse.Namespace) -> int:
             d,
             [
                 ("gamma", f"{_fmt_num(result.gamma)} (checked)"),
-                ("gamma_certified", _fmt_num(result.gamma_certified)),
+                ("gamma_certified", fmt_exact(result.gamma_certified)),
                 ("gamma/k", f"{_fmt_num(d['gamma_over_k'])} (attenuation from r alone, w = 0)"),
                 *([("wrote", written)] if written else []),
             ],
         )
+    say_solver_failed("certify", result.status, result.report)
     return ExitCode.OK if result.certified else ExitCode.FAILED

@@ -10,6 +10,7 @@ from pathlib import Path
 
 from hinf_cosim.demo import DemoOptions, run_demo
 from hinf_cosim.exit_codes import ExitCode
+from hinf_cosim.outputs import check_output_dir
 
 _HELP = """\
 Reproduce section 4 of the paper: for k = 8 and k = 15 synthesise the
@@ -75,6 +76,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                              "gamma; that EVP takes 5-50 s for some plants)")
     parser.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
     parser.add_argument("--json", action="store_true", help="print demo.json on stdout")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="replace OUTDIR whole if it holds an earlier hinf-cosim output (checked before any work)")
     parser.set_defaults(func=run)
 
 
@@ -96,6 +99,7 @@ def run(args: argparse.Namespace) -> int:
     if args.noise < 0:
         raise InputError(f"--noise: expected a non-negative amplitude, got {args.noise}")
     options = DemoOptions(stop=args.stop, step=args.step, noise_amplitude=args.noise, noise_seed=args.seed)
+    check_output_dir(args.output, overwrite=getattr(args, "overwrite", False)).prepare()
     if not getattr(args, "verbose", 0):
         # the plant's "left the sector region" warning, once per run: the metrics table reports it
         logging.getLogger("orchestrator.fmu").setLevel(logging.ERROR)
@@ -128,19 +132,27 @@ def _run_plant(args: argparse.Namespace) -> int:
         certification=Certification.AT_DESIGN if args.fast else Certification.MINIMUM,
     )
     out = (args.output if args.output is not None else Path(f"hinf-cosim-demo-{args.plant}")).resolve()
+    target = check_output_dir(args.output if args.output is not None else out,
+                              overwrite=getattr(args, "overwrite", False))
     if not getattr(args, "verbose", 0):
         logging.getLogger("orchestrator.fmu").setLevel(logging.ERROR)
+    if target.exists:
+        target.prepare()  # an earlier output is emptied now; a new directory is made by the demo itself
     try:
         result = run_plant_demo(args.plant, out, options)
     except FmuCallError as exc:
         print(f"hinf-cosim demo: {exc} (results so far in {out})", file=sys.stderr)
         return ExitCode.FAILED
+    finally:
+        if out.is_dir():
+            target.mark()  # whatever happened, --overwrite may replace it next time
     write_gallery([result], out)
     if args.json:
         print(json.dumps(result.to_dict(), indent=2))
     else:
         ratio = "-" if result.energy_ratio is None else f"{result.energy_ratio:.4g}"
-        print(f"{result.plant}: n = {result.n}, design gamma {result.gamma:.4g}, certified {result.gamma_certified:.4g} "
+        print(f"{result.plant}: n = {result.n}, design gamma {result.gamma:.4g}, "
+              f"certified {result.gamma_certified:.4g} "
               f"({result.certification.value}); RMS e {result.rms_e:.4g}, energy ratio {ratio}; "
               f"synthesis {result.synthesis_s:.2f} s, simulation {result.simulation_s:.2f} s")
         print(f"wrote {out} (rerun with: hinf-cosim run {result.system_file} -o OUTDIR)")

@@ -21,8 +21,16 @@ reference state xr[..]; tunable parameters K1[i,j], K2[i,j], Ar[i,j], Br[i,j],
 Cr[i,j] and the initial reference state xr0[i].  The built FMU is checked with
 fmpy's validator before it is written.
 
-example:
+With --native the FMU's binary is C generated from the controller file and
+compiled now with $CC (else cc): it needs libc and libm only, so it loads in any
+FMI host (no Python at run time); its source ships under sources/.  --fmi 3
+builds the FMI 3.0 version (matrices as array variables) and implies --native.
+Without a C compiler --native exits 2.
+
+examples:
   hinf-cosim export controller.json -o controller.fmu
+  hinf-cosim export controller.json -o controller_native.fmu --native
+  hinf-cosim export controller.json -o controller_fmi3.fmu --fmi 3
 """
 
 
@@ -37,19 +45,38 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--xr0", default=None, metavar="V1,V2,...",
                         help="initial reference state, comma separated (default: zeros)")
     parser.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
+    parser.add_argument("--native", action="store_true",
+                        help="build a native FMU instead: C generated from the controller file, compiled with "
+                             "$CC (else cc), no Python at run time; the source ships under sources/")
+    parser.add_argument("--fmi", choices=["2", "3"], default="2",
+                        help="FMI version (default 2); 3 builds a native FMI 3.0 FMU and implies --native")
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     spec = load_controller(args.controller)
+    if not spec.certified:
+        import logging
+
+        logging.getLogger(__name__).warning(
+            "%s: the controller is not certified (%s); exporting it anyway, and the FMU's description says so",
+            args.controller, "no certificate" if spec.certificate is None else spec.certificate.summary())
     xr0 = None
     if args.xr0 is not None:
         try:
             xr0 = [float(v) for v in args.xr0.split(",")]
         except ValueError as exc:
             raise InputError(f"--xr0 {args.xr0!r}: expected {spec.nr} comma-separated numbers") from exc
-    path = export_controller(spec, args.output, xr0=xr0)
+    if args.native or args.fmi == "3":
+        from fmu_controller.native import FmiVersion, export_native_controller
+
+        version = FmiVersion.FMI3 if args.fmi == "3" else FmiVersion.FMI2
+        path = export_native_controller(spec, args.output, xr0=xr0, fmi_version=version)
+    else:
+        path = export_controller(spec, args.output, xr0=xr0)
     names = controller_variable_names(spec)
+    if args.fmi == "3":  # FMI 3.0: one array variable per vector
+        names = {key: [key] for key in names}
     if args.json:
         print(json.dumps({"fmu": str(path), "variables": names}))
     else:

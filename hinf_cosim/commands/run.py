@@ -4,13 +4,15 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 from pathlib import Path
 
-from orchestrator import Algorithm, FmuCallError, ProgressBar, SystemFileError, load_system, run_system
-
 from hinf_cosim.exit_codes import ExitCode
-
+from hinf_cosim.outputs import check_output_dir
+from orchestrator import Algorithm, FmuCallError, ProgressBar, SystemFileError, load_system, run_system
+from orchestrator.errors import Interrupted, OutputPathError
+from orchestrator.master import check_step_count
 
 _HELP = """\
 Step the FMUs of a system file together (FMI 2.0 co-simulation through fmpy),
@@ -54,11 +56,17 @@ every output of the previous communication point (one step of lag per FMU).
 Writes OUTDIR/results.csv (time and the logged signals, headed
 instance.variable), OUTDIR/summary.json (system, versions, seeds, wall time,
 metrics, how the run ended), OUTDIR/system.toml (the system as run) and PNG
-plots.  A failing FMU or Ctrl-C still leaves the log up to the last completed
-step.  A progress bar is shown on a terminal only.
+plots.  Rows are written as the run goes (at least every second), so a failing
+FMU, Ctrl-C, SIGTERM or even SIGKILL leaves the log up to then;
+summary.json says "running" until the run ends and then how it ended.
+A progress bar is shown on a terminal only.
 
-exit codes: 0 done, 1 an FMU failed (log kept), 2 bad system file or missing FMU,
-130 interrupted (log kept).
+OUTDIR must be new, empty, or an earlier hinf-cosim output, which --overwrite
+replaces whole; it is checked before anything runs.  A run may take at most
+10^8 communication steps (orchestrator.master.MAX_STEPS).
+
+exit codes: 0 done, 1 an FMU failed (log kept), 2 bad system file, missing FMU
+or unusable OUTDIR, 130 interrupted by Ctrl-C, 143 by SIGTERM (log kept).
 
 example:
   hinf-cosim run hinf-cosim-demo/runs/k8-designed-sine/system.toml -o rerun --stop 10
@@ -82,6 +90,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="split the time inside FMU calls from the master's own (small overhead)")
     parser.add_argument("--no-plots", action="store_true", help="do not write the PNG plots")
     parser.add_argument("--json", action="store_true", help="print summary.json on stdout")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="replace OUTDIR whole if it holds an earlier hinf-cosim output")
     parser.set_defaults(func=run)
 
 
@@ -92,27 +102,34 @@ def run(args: argparse.Namespace) -> int:
             stop=args.stop, step=args.step,
             algorithm=None if args.algorithm is None else Algorithm.parse(args.algorithm, "--algorithm"),
         )
+        check_step_count(spec.simulation)
     except SystemFileError as exc:
         print(f"hinf-cosim run: error: {exc}", file=sys.stderr)
         return ExitCode.BAD_INPUT
+    inputs = [p for p in (spec.source, *(e.path for e in spec.fmus)) if p is not None]
+    target = check_output_dir(args.output, overwrite=args.overwrite, protect=inputs)  # InputError: exit 2
     progress = ProgressBar(sys.stderr)
     try:
-        report = run_system(spec, args.output, timing=args.timing, progress=progress, plots=not args.no_plots)
-    except SystemFileError as exc:
+        report = run_system(spec, args.output, timing=args.timing, progress=progress, plots=not args.no_plots,
+                            prepare_output=target.prepare)
+    except (SystemFileError, OutputPathError) as exc:
         print(f"hinf-cosim run: error: {exc}", file=sys.stderr)
         return ExitCode.BAD_INPUT
     except FmuCallError as exc:
-        report = getattr(exc, "report", None)
+        partial = getattr(exc, "report", None)
         print(f"hinf-cosim run: {exc}", file=sys.stderr)
-        if report is not None:
-            _print_report(report, args, sys.stderr)
+        if partial is not None:
+            _print_report(partial, args, sys.stderr)
         return ExitCode.FAILED
     except KeyboardInterrupt as exc:
-        report = getattr(exc, "report", None)
-        print("hinf-cosim run: interrupted", file=sys.stderr)
-        if report is not None:
-            _print_report(report, args, sys.stderr)
-        return ExitCode.INTERRUPTED
+        partial = getattr(exc, "report", None)
+        signum = exc.signum if isinstance(exc, Interrupted) else signal.SIGINT
+        name = signal.Signals(signum).name
+        where = "" if partial is None or partial.time_reached is None else f" at t = {partial.time_reached:g}"
+        print(f"hinf-cosim run: interrupted by {name}{where}; results up to then in {args.output}", file=sys.stderr)
+        if partial is not None:
+            _print_report(partial, args, sys.stderr)
+        return ExitCode.TERMINATED if signum == signal.SIGTERM else ExitCode.INTERRUPTED
     _print_report(report, args, sys.stdout)
     return ExitCode.OK
 
@@ -121,9 +138,8 @@ def _print_report(report, args: argparse.Namespace, stream) -> None:
     if args.json:
         print(json.dumps(report.summary, indent=2), file=sys.stdout)
         return
-    traj = report.trajectory
-    t_end = traj.times[-1] if len(traj) else float("nan")
-    line = f"{report.status}: {max(0, len(traj) - 1)} steps to t = {t_end:g}"
+    t_end = report.time_reached if report.time_reached is not None else float("nan")
+    line = f"{report.status}: {report.steps_completed} steps to t = {t_end:g}"
     if report.stats is not None:
         line += f" in {report.stats.wall_s:.2f} s ({report.stats.steps_per_s:,.0f} steps/s in the loop"
         if report.stats.master_s is not None:

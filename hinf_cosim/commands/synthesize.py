@@ -5,12 +5,21 @@ from __future__ import annotations
 import argparse
 import logging
 
-from hinf_cosim.commands._design_args import (
-    _fmt_num, add_design_arguments, load_with_overrides, print_human, print_json, require_output_ok, solve_options,
-)
 from fmu_controller.controller_file import save_controller
 from fmu_controller.synthesis import Method, SynthesisOptions, synthesize
+from hinf_cosim.commands._design_args import (
+    _fmt_num,
+    add_design_arguments,
+    fmt_exact,
+    load_with_overrides,
+    print_human,
+    print_json,
+    require_output_ok,
+    say_solver_failed,
+    solve_options,
+)
 from hinf_cosim.exit_codes import ExitCode
+from hinf_cosim.outputs import check_output_file
 
 log = logging.getLogger(__name__)
 
@@ -34,7 +43,7 @@ examples:
   hinf-cosim synthesize big.toml --optimal --solver clarabel   # Clarabel first
 
 solvers: native (default: a primal-dual interior-point method for LMIs that
-exploits their matrix-variable structure, fmu_controller/sdp.py), clarabel and
+exploits their matrix-variable structure, fmu_controller/sdp/), clarabel and
 scs (through cvxpy; tried next if the first fails).  Whatever the solver says,
 the LMIs are re-checked with numpy.
 
@@ -55,6 +64,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     require_output_ok(args.output)
+    check_output_file(args.output)  # before the synthesis: a directory, symlink or unwritable place is refused
     problem = load_with_overrides(args)
     options = SynthesisOptions(method=Method(args.method), optimal=args.optimal, solve=solve_options(args))
     result = synthesize(problem, options)
@@ -72,13 +82,15 @@ def run(args: argparse.Namespace) -> int:
         design = result.design
         how = "EVP (minimum gamma)" if result.optimal else "feasibility"
         print_human(
-            f"{problem.name or args.problem}: {result.method.value} {design.equations if design else ''}, {how}, k = {result.k:g}",
+            f"{problem.name or args.problem}: {result.method.value} {design.equations if design else ''}, "
+            f"{how}, k = {result.k:g}",
             d,
             [
                 ("gamma", f"{_fmt_num(result.gamma)} (design)"),
-                ("gamma_certified", f"{_fmt_num(result.gamma_certified)} (Theorem 1, (15)+(8))"),
+                ("gamma_certified", f"{fmt_exact(result.gamma_certified)} (Theorem 1, (15)+(8))"),
                 ("gamma/k", f"{_fmt_num(d['gamma_over_k'])} (attenuation from r alone, w = 0)"),
                 *([("wrote", written)] if written else []),
             ],
         )
+    say_solver_failed("synthesize", result.status, result.design)
     return ExitCode.OK if result.certified else ExitCode.FAILED

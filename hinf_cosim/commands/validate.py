@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import zipfile
 from pathlib import Path
 
 from fmu_controller.errors import InputError
@@ -15,9 +16,16 @@ Check FMUs: fmpy's validator (XML schema, variable names, ModelStructure,
 start values, causality/variability/initial, units) and, unless --fmi-only,
 this project's rules: every output declares its dependencies, and a
 Python-backed FMU's script has a module name unique to it (FMUs sharing one
-break each other in one process).
+break each other in one process); a native (C) FMU ships the sources it
+declares, needs only libc and libm, and loads and instantiates in a process
+without Python (env -i PATH=/usr/bin:/bin, a loader compiled with $CC or cc).
 
-exit codes: 0 all clean, 1 problems found, 2 bad arguments.
+Every FMU is also checked for archive members with absolute paths or '..'
+components (they would be written outside the extraction directory) and for
+a binary for this platform (binaries/<platform>/<modelIdentifier>.so).
+
+exit codes: 0 all clean, 1 problems found, 2 bad arguments (a file that is
+missing or is not a zip archive).
 
 example:
   hinf-cosim validate controller.fmu cstr.fmu r_sine.fmu
@@ -36,9 +44,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    dirs = [str(p) for p in args.fmus if p.is_dir()]
+    if dirs:
+        raise InputError(f"expected FMU files (zip archives), got a directory: {', '.join(dirs)}")
     missing = [str(p) for p in args.fmus if not p.is_file()]
     if missing:
-        raise InputError(f"expected FMU files, not found: {', '.join(missing)}")
+        raise InputError(f"expected FMU files, not found (or not a regular file): {', '.join(missing)}")
+    not_zip = [str(p) for p in args.fmus if not zipfile.is_zipfile(p)]
+    if not_zip:
+        raise InputError(f"expected FMU files (zip archives, FMI 2.0 section 2.3), not a zip: {', '.join(not_zip)}")
     report = {str(p): validate_fmu(p, project_checks=not args.fmi_only) for p in args.fmus}
     if args.json:
         print(json.dumps(report, indent=2))

@@ -45,7 +45,15 @@ FMI behaviour
   reference instead of pythonfmu's per-variable getters.
 * ``_get_fmu_state``/``_set_fmu_state`` save and restore everything, the delay
   history included, as JSON-serialisable data; after a restore the FMU
-  continues bit-for-bit.
+  continues bit-for-bit.  Bytes that are not a saved state, or another FMU's
+  state, are logged with status Error (never Fatal) and doStep is refused
+  until a state of this plant is restored.
+* The FMI 2.0 states (instantiated, initialization mode, step mode,
+  terminated) are followed as by the controller and the sources: a call in
+  the wrong state (exitInitializationMode without enterInitializationMode,
+  entering twice, setupExperiment after it) is logged with status Error and
+  ignored, and the next doStep returns fmi2Discard once; doStep before
+  initialisation or after terminate is fmi2Discard.
 """
 
 import math
@@ -61,18 +69,30 @@ BUILD_CONFIG = {}
 #: What a plant kernel may raise on a bad state or parameter; caught, logged, never propagated
 #: (a Python exception in a pythonfmu callback is fmi2Fatal and corrupts the instance).
 _KERNEL_ERRORS = (ArithmeticError, ValueError, TypeError, KeyError, IndexError)
-#: Largest history buffer (slots) accepted: tau_max / internal_step beyond this is refused.
-_MAX_SLOTS = 5_000_000
+#: Largest memory the delay history may take: a history of ``2 tau_max / internal_step`` slots beyond
+#: it is refused (parameters tau0, tau1, internal_step; the message states the bound).
+_MAX_HISTORY_BYTES = 256 * 1024 * 1024
+
+
+#: The key of the marker _fmu_state_from_bytes returns for bytes that are not a saved state.
+_CORRUPT = "__corrupt_state__"
+
+
+def _slot_bytes(n):
+    """Bytes of one history slot: its time and three Python lists of n floats (x, f-, f+)."""
+    return 32 + 3 * (56 + 32 * n)
+
+
+#: FMI 2.0 co-simulation phases (the same numbering as the controller and the sources).
+_INSTANTIATED, _INIT, _STEP, _TERMINATED = range(4)
+_PHASE_NAMES = ("instantiated", "initialization mode", "step mode", "terminated")
 
 
 def _finite(values):
     # fast path: one sum (a NaN or an infinity makes it non-finite); exact check only then
     if math.isfinite(sum(values)):
         return True
-    for v in values:
-        if not math.isfinite(v):
-            return False
-    return True
+    return all(math.isfinite(v) for v in values)
 
 
 class PlantSlave(Fmi2Slave):
@@ -97,6 +117,8 @@ class PlantSlave(Fmi2Slave):
         self._t = 0.0
         self._t0 = 0.0
         self._initialized = False
+        self._phase = _INSTANTIATED
+        self._order = ""  # an out-of-order call: logged, ignored, and the next doStep is discarded once
         self._fault = ""
         self._warned = False        # "left the region" given (watching stops)
         self._warned_start = False  # "starts outside the region" given
@@ -247,10 +269,16 @@ class PlantSlave(Fmi2Slave):
                     % (p["tau0"], p["tau1"]))
         return ""
 
+    def _out_of_order(self, msg):
+        """Log a call made in the wrong phase; it is ignored and the next doStep returns fmi2Discard."""
+        self._order = msg + "; call ignored"
+        self._ready = False
+        self.log(self._order, Fmi2Status.error)
+
     def setup_experiment(self, start_time, stop_time=None, tolerance=None):
-        if self._initialized:
-            self.log("setupExperiment after initialisation is out of order; ignored", Fmi2Status.error)
-            return
+        if self._phase != _INSTANTIATED:
+            return self._out_of_order("fmi2SetupExperiment called in %s; expected right after instantiation"
+                                      % _PHASE_NAMES[self._phase])
         if not math.isfinite(start_time):
             self._fault = "setupExperiment: expected a finite start time, got %r" % start_time
             self.log(self._fault, Fmi2Status.error)
@@ -258,7 +286,24 @@ class PlantSlave(Fmi2Slave):
         self._t0 = float(start_time)
         self._t = self._t0
 
+    def enter_initialization_mode(self):
+        if self._phase != _INSTANTIATED:
+            return self._out_of_order("fmi2EnterInitializationMode called in %s; expected the instantiated state"
+                                      % _PHASE_NAMES[self._phase])
+        self._phase = _INIT
+
     def exit_initialization_mode(self):
+        if self._phase != _INIT:
+            return self._out_of_order("fmi2ExitInitializationMode called in %s; expected initialization mode"
+                                      % _PHASE_NAMES[self._phase])
+        self._phase = _STEP
+        self._initialize()
+
+    def terminate(self):
+        self._phase = _TERMINATED
+        self._ready = False
+
+    def _initialize(self):
         problem = self._fault or self._check_parameters()
         if not problem:
             try:
@@ -279,11 +324,14 @@ class PlantSlave(Fmi2Slave):
         self._slope = [p["x0_slope[%d]" % (i + 1)] for i in range(n)]
         self._t = self._t0
         self._set_initial_state()
-        cap = 2 * int(math.ceil(self._dmax / self._h_int)) + 16
-        if cap > _MAX_SLOTS:
-            self._fault = ("parameters tau0, tau1, internal_step: the history would need %d slots "
-                           "(tau0 + |tau1| = %r, internal_step = %r); expected at most %d"
-                           % (cap, self._dmax, self._h_int, _MAX_SLOTS))
+        cap = 2 * math.ceil(self._dmax / self._h_int) + 16
+        if cap * _slot_bytes(n) > _MAX_HISTORY_BYTES:
+            most = (_MAX_HISTORY_BYTES // _slot_bytes(n) - 16) // 2 * self._h_int
+            self._fault = ("parameters tau0, tau1, internal_step: the delay history would need %d slots, "
+                           "about %d MiB (tau0 + |tau1| = %r, internal_step = %r); expected at most %d MiB, "
+                           "i.e. tau0 + |tau1| <= %.6g at this internal_step"
+                           % (cap, cap * _slot_bytes(n) >> 20, self._dmax, self._h_int,
+                              _MAX_HISTORY_BYTES >> 20, most))
             self.log(self._fault + "; doStep will fail", Fmi2Status.error)
             self._initialized = True
             return
@@ -303,7 +351,7 @@ class PlantSlave(Fmi2Slave):
         self._next_bp = self._bps[0] if self._bps else math.inf
         self._taup = (self._tau0, self._tau1, self._omega)
         self._initialized = True
-        self._ready = True
+        self._ready = not self._order  # a pending out-of-order call is reported by the next doStep
 
     def _tau(self, t):
         return self._tau0 + self._tau1 * math.sin(self._omega * t)
@@ -565,6 +613,16 @@ class PlantSlave(Fmi2Slave):
         return True
 
     def _do_step_general(self, current_time, step_size):
+        if self._order:
+            msg, self._order = self._order, ""
+            self._ready = self._initialized and not self._fault and self._phase == _STEP
+            self.log("doStep refused after an out-of-order call: " + msg, Fmi2Status.error)
+            return False
+        if self._phase != _STEP:
+            when = "after terminate" if self._phase == _TERMINATED else "before exitInitializationMode"
+            self.log("doStep called in %s (%s); expected step mode" % (_PHASE_NAMES[self._phase], when),
+                     Fmi2Status.error)
+            return False
         if self._fault:
             self.log("doStep refused: " + self._fault, Fmi2Status.error)
             return False
@@ -593,7 +651,7 @@ class PlantSlave(Fmi2Slave):
         t_end = current_time + step_size
         # inputs are held over the step: the first k1 uses the new inputs
         self._k1_valid = False
-        nsub = int(math.ceil(step_size / self._h_int - 1e-9))
+        nsub = math.ceil(step_size / self._h_int - 1e-9)
         if nsub < 1:
             nsub = 1
         hs = step_size / nsub
@@ -679,6 +737,7 @@ class PlantSlave(Fmi2Slave):
         return {
             "par": dict(self._par), "u": list(self._u), "w": list(self._w), "x": list(self._x), "y": list(self._y),
             "t": self._t, "t0": self._t0, "initialized": self._initialized, "fault": self._fault,
+            "phase": self._phase, "order": self._order,
             "warned": self._warned, "warned_start": self._warned_start, "seen_inside": self._seen_inside,
             "next_check": self._next_check, "k1": list(self._k1), "k1_valid": self._k1_valid, "xd": list(self._xd),
             "xd_time": self._xd_time, "bt": self._bt[a:b], "bx": [list(v) for v in self._bx[a:b]],
@@ -686,10 +745,21 @@ class PlantSlave(Fmi2Slave):
             "cur": self._cur - a, "bps": list(self._bps), "bp": self._bp, "cap": len(self._bt),
         }
 
+    @staticmethod
+    def _fmu_state_from_bytes(state):
+        # Called by fmi2DeSerializeFMUstate: a Python exception here would be fmi2Fatal, so bytes that are not
+        # a state's JSON become a marker that _set_fmu_state refuses with an error (and doStep discards).
+        try:
+            return Fmi2Slave._fmu_state_from_bytes(state)  # pythonfmu's own reader (JSON)
+        except (ValueError, TypeError, AttributeError, RecursionError) as exc:
+            return {_CORRUPT: "%s: %s" % (type(exc).__name__, exc)}
+
     def _set_fmu_state(self, state):
         try:
+            if not isinstance(state, dict) or _CORRUPT in state:
+                raise ValueError(state.get(_CORRUPT) if isinstance(state, dict) else "not a mapping")
             self._restore(state)
-        except _KERNEL_ERRORS + (AttributeError,) as exc:
+        except (*_KERNEL_ERRORS, AttributeError, RecursionError) as exc:
             self._fault = "setFMUstate: not a state of this plant FMU (%s: %s)" % (type(exc).__name__, exc)
             self._ready = False
             self.log(self._fault, Fmi2Status.error)
@@ -704,8 +774,13 @@ class PlantSlave(Fmi2Slave):
         self._t0 = state["t0"]
         self._initialized = False  # re-derive every constant from the restored parameters
         self._fault = ""
+        phase = state.get("phase", _STEP if state["initialized"] else _INSTANTIATED)
+        if phase not in (_INSTANTIATED, _INIT, _STEP, _TERMINATED):
+            raise ValueError("phase %r" % (phase,))
         if state["initialized"]:
-            self.exit_initialization_mode()
+            self._initialize()
+        self._phase = phase
+        self._order = str(state.get("order", ""))
         self._t = state["t"]
         self._x = list(state["x"])
         self._y[:] = state["y"]
@@ -730,7 +805,7 @@ class PlantSlave(Fmi2Slave):
             self._bps = list(state["bps"])
             self._bp = state["bp"]
             self._next_bp = self._bps[self._bp] if self._bp < len(self._bps) else math.inf
-        self._ready = self._initialized and not self._fault
+        self._ready = self._initialized and not self._fault and not self._order and self._phase == _STEP
         self._rebuild_io()
 
     def _rebuild_io(self):

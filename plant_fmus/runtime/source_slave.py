@@ -18,22 +18,27 @@ fmi2DoStep(t, dt), y = f(t + dt).  Faults (negative or non-finite step, a step
 that does not start where the previous one ended, a call out of order,
 non-finite parameters) are logged with status error and make fmi2DoStep return
 fmi2Discard; nothing raises (a Python exception is fmi2Fatal in pythonfmu).
+State bytes that are not a saved state of this source are refused the same way
+and leave the instance as it was.
 
 Imports pythonfmu and the standard library only: an embedded interpreter that
 has imported numpy aborts at process exit in native (non-Python) hosts with
 pythonfmu 0.7.0.  Build-time values arrive in BUILD_CONFIG.
 """
 
+import itertools
 import math
 import random
 
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real
 from pythonfmu.enums import Fmi2Status
 
-BUILD_CONFIG = {}  # replaced at build time by fmu_controller.fmi_build.render_script
+BUILD_CONFIG: dict = {}  # replaced at build time by fmu_controller.fmi_build.render_script
 
 _INSTANTIATED, _INIT, _STEP, _TERMINATED = 0, 1, 2, 3
 _PHASE_NAMES = ("instantiated", "initialization mode", "step mode", "terminated")
+#: The key of the marker _fmu_state_from_bytes returns for bytes that are not a saved state.
+_CORRUPT = "__corrupt_state__"
 #: Sample boundaries t0 + k period are snapped by this relative amount, so that
 #: t = 0.3 with period 0.1 is sample 3 although 0.3 / 0.1 = 2.9999999999999996.
 _SNAP = 1e-9
@@ -103,7 +108,7 @@ class SignalSource(Fmi2Slave):
                     break
         else:
             period = self._p("period")
-            k = int(math.floor((t - self._t0) / period + _SNAP))
+            k = math.floor((t - self._t0) / period + _SNAP)
             if self._rng is None or k < self._k:
                 # Restart the sequence (first use, or a time before the current sample).
                 self._rng = random.Random(self._seed)
@@ -127,7 +132,7 @@ class SignalSource(Fmi2Slave):
         if self._kind == "table":
             i_t = self._index["times[1]"]
             times = self._v[i_t:i_t + self._n_table]
-            if any(b < a for a, b in zip(times, times[1:])):
+            if any(b < a for a, b in itertools.pairwise(times)):
                 return f"table times {times} are not nondecreasing; expected times[1] <= times[2] <= ..."
         if self._kind == "noise" and not self._p("period") > 0.0:
             return f"parameter period = {self._p('period')!r}; expected a number > 0"
@@ -144,7 +149,8 @@ class SignalSource(Fmi2Slave):
     # ------------------------------------------------------------------ FMI
     def setup_experiment(self, start_time, stop_time=None, tolerance=None):
         if self._phase != _INSTANTIATED:
-            self._fault = f"fmi2SetupExperiment called in {_PHASE_NAMES[self._phase]}; expected right after instantiation"
+            self._fault = (f"fmi2SetupExperiment called in {_PHASE_NAMES[self._phase]}; "
+                           "expected right after instantiation")
             self.log(self._fault, Fmi2Status.error)
             return
         self._t0 = float(start_time)
@@ -159,7 +165,8 @@ class SignalSource(Fmi2Slave):
 
     def exit_initialization_mode(self):
         if self._phase != _INIT:
-            self._fault = f"fmi2ExitInitializationMode called in {_PHASE_NAMES[self._phase]}; expected initialization mode"
+            self._fault = (f"fmi2ExitInitializationMode called in {_PHASE_NAMES[self._phase]}; "
+                           "expected initialization mode")
             self.log(self._fault, Fmi2Status.error)
             return
         self._phase = _STEP
@@ -184,7 +191,8 @@ class SignalSource(Fmi2Slave):
                 continue
             if not settable[vr]:
                 self._fault = (f"fmi2SetReal of {self._names[vr]} in {_PHASE_NAMES[self._phase]} is not allowed "
-                               "(the output is never set; fixed parameters only before initialization ends); value ignored")
+                               "(the output is never set; fixed parameters only before initialization ends); "
+                               "value ignored")
                 self.log(self._fault, Fmi2Status.error)
                 continue
             if x * 0.0 != 0.0:
@@ -223,7 +231,8 @@ class SignalSource(Fmi2Slave):
                      Fmi2Status.error)
             return False
         t = self._t
-        if abs(current_time - t) > 1e-9 * (1.0 + abs(t)):
+        # t is a float in step mode (set by exit_initialization_mode)
+        if abs(current_time - t) > 1e-9 * (1.0 + abs(t)):  # type: ignore[arg-type]
             self.log(f"fmi2DoStep: currentCommunicationPoint = {current_time!r}; expected {t!r} "
                      "(the end of the previous step, or a restored FMU state)", Fmi2Status.error)
             return False
@@ -250,19 +259,40 @@ class SignalSource(Fmi2Slave):
             "rng": None if self._rng is None else self._rng.getstate(),
         }
 
+    @staticmethod
+    def _fmu_state_from_bytes(state):
+        # fmi2DeSerializeFMUstate: an exception here would be fmi2Fatal; bytes that are not a saved state
+        # become a marker that _set_fmu_state refuses with an error (the next fmi2DoStep is discarded).
+        try:
+            return Fmi2Slave._fmu_state_from_bytes(state)  # pythonfmu's own reader (JSON)
+        except (ValueError, TypeError, AttributeError, RecursionError) as exc:
+            return {_CORRUPT: f"{type(exc).__name__}: {exc}"}
+
     def _set_fmu_state(self, state):
-        self._v = [float(x) for x in state["v"]]
-        self._t = None if state["t"] is None else float(state["t"])
-        self._t0 = float(state["t0"])
-        self._phase = int(state["phase"])
-        self._fault = state["fault"]
-        self._seed = int(state["seed"])
-        self._k = int(state["k"])
-        self._w = float(state["w"])
-        if state["rng"] is None:
-            self._rng = None
-        else:
-            version, internal, gauss = state["rng"]
-            rng = random.Random()
-            rng.setstate((version, tuple(internal), gauss))
-            self._rng = rng
+        # Read and checked before anything is assigned: a foreign or corrupt state leaves the instance as it
+        # was, logs an error and makes the next fmi2DoStep return fmi2Discard.
+        try:
+            if not isinstance(state, dict) or _CORRUPT in state:
+                raise ValueError(state.get(_CORRUPT) if isinstance(state, dict) else "not a mapping")
+            v = [float(x) for x in state["v"]]
+            t = None if state["t"] is None else float(state["t"])
+            t0 = float(state["t0"])
+            phase = int(state["phase"])
+            fault = state["fault"]
+            seed, k, w = int(state["seed"]), int(state["k"]), float(state["w"])
+            rng = None
+            if state["rng"] is not None:
+                version, internal, gauss = state["rng"]
+                rng = random.Random()
+                rng.setstate((version, tuple(internal), gauss))
+            if len(v) != len(self._v) or phase not in range(len(_PHASE_NAMES)):
+                raise ValueError(f"{len(v)} values and phase {phase}; expected {len(self._v)} values "
+                                 f"and a phase 0..{len(_PHASE_NAMES) - 1}")
+            if not (fault is None or isinstance(fault, str)):
+                raise ValueError(f"fault {fault!r}")
+        except (ValueError, TypeError, KeyError, AttributeError, RecursionError, OverflowError) as exc:
+            self._fault = f"fmi2SetFMUstate: not a state of this source FMU ({type(exc).__name__}: {exc}); ignored"
+            self.log(self._fault, Fmi2Status.error)
+            return
+        self._v, self._t, self._t0, self._phase, self._fault = v, t, t0, phase, fault
+        self._seed, self._k, self._w, self._rng = seed, k, w, rng

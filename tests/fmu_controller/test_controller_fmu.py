@@ -304,6 +304,7 @@ def test_cli_export(paper_controller, tmp_path, capsys):
 
 
 @pytest.mark.parametrize("sizes", [(3, 2, 3, 2, 2), (30, 4, 15, 2, 2)], ids=["mimo-unrolled", "large-generic"])
+@pytest.mark.slow
 def test_multivariable_controller_matches_numpy(tmp_path, open_fmu, sizes):
     """Both evaluation paths (unrolled kernels for small sizes, loops beyond) against numpy/scipy."""
     from fmu_controller.controller_file import ControllerSpec

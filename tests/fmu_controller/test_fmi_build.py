@@ -244,6 +244,7 @@ def _variant(name: str, out: str) -> str:
     ''')
 
 
+@pytest.mark.slow
 def test_unique_module_names_let_fmus_load_side_by_side(tmp_path):
     """Two scripts stored under one module name break each other in one process; build_fmu's names do not."""
     from pythonfmu.builder import FmuBuilder
@@ -273,3 +274,18 @@ def test_a_build_that_does_not_validate_writes_nothing(tmp_path):
     with pytest.raises(BuildError, match="does not validate"):
         build_fmu(FmuBuildSpec(script=bad_name, dependencies={"x[1": []}), out)
     assert not out.exists()
+
+
+def test_a_copy_of_pythonfmu_without_binaries_is_refused_not_built_into_a_binaryless_fmu(
+        monkeypatch, tmp_path, paper_controller):
+    """An FMU's resources/ holds pythonfmu's sources without the wrapper binaries; building with that copy is refused."""
+    import pythonfmu.builder
+
+    from fmu_controller.controller_fmu import export_controller
+
+    copy = tmp_path / "resources" / "pythonfmu"
+    (copy / "resources" / "binaries").mkdir(parents=True)
+    monkeypatch.setattr(pythonfmu.builder, "__file__", str(copy / "builder.py"))
+    with pytest.raises(BuildError, match="no wrapper binaries"):
+        export_controller(paper_controller(8), tmp_path / "c.fmu")
+    assert not (tmp_path / "c.fmu").exists()

@@ -15,6 +15,8 @@ import pytest
 
 from fmu_controller import lmi, sdp
 from fmu_controller.augmented import augment
+from fmu_controller.sdp import SDPStatus
+from fmu_controller.sdp.structured import merge_terms
 from tests.support.problems import PAPER_K8, linear_problem, random_delayed_problem
 
 REL = 1e-10
@@ -63,7 +65,7 @@ def test_structured_operators_equal_dense(case, pose):
     for Cs, Cd in zip(struct.C, dense.C):
         np.testing.assert_allclose(Cs, Cd, rtol=0, atol=1e-13)
     do, so = sdp.make_ops(dense), sdp.make_ops(struct)
-    assert isinstance(so, sdp._StructuredOps) and isinstance(do, sdp._DenseOps)
+    assert isinstance(so, sdp.StructuredOps) and isinstance(do, sdp.DenseOps)
     rng = np.random.default_rng(0)
     y = rng.standard_normal(dense.b.size)
     for S, D in zip(so.AT(y), do.AT(y)):
@@ -90,8 +92,8 @@ def test_affine_builder_equals_numeric_builder():
     exprs = {s.name: sdp.Affine.variable(s.name, s.shape, s.kind is not lmi.VarKind.FULL) for s in form.variables}
     g = 0.37
     numeric = dict(lmi.evaluate(form, values, g))
-    for name, blocks in form.build(exprs, sdp._Scalar({"g": 1.0})):
-        F = sdp._assemble_affine(blocks).value(values, {"g": g})
+    for name, blocks in form.build(exprs, sdp.ScalarUnknown({"g": 1.0})):
+        F = sdp.assemble_affine(blocks).value(values, {"g": g})
         np.testing.assert_allclose(0.5 * (F + F.T), numeric[name], rtol=0, atol=1e-12 * np.max(np.abs(F)))
 
 
@@ -100,7 +102,7 @@ def test_term_compression_is_exact():
     rng = np.random.default_rng(2)
     A, B = rng.standard_normal((6, 3)), rng.standard_normal((6, 3))
     pairs = [(A, B), (-2 * A, B), (A, 3 * B), (B, A), (A + B, B)]
-    merged = sdp._merge(list(pairs))
+    merged = merge_terms(list(pairs))
     assert len(merged) < len(pairs)
     V = rng.standard_normal((3, 3))
     want = sum(U @ V @ W.T for U, W in pairs)
@@ -111,27 +113,49 @@ def test_term_compression_is_exact():
 def test_structured_and_dense_solves_agree(cstr):
     """Same algorithm, same data, two Schur complements: the iterates and the answer agree."""
     form = lmi.theorem1(augment(cstr), PAPER_K8)
-    st_s, vals_s, g_s, info_s = sdp.solve_formulation_native(form, None, 1e-7, 1e6, structured=True)
-    st_d, vals_d, g_d, info_d = sdp.solve_formulation_native(form, None, 1e-7, 1e6, structured=False)
-    assert info_s["structured"] and not info_d["structured"]
-    assert st_s == st_d == "optimal"
-    assert abs(info_s["iterations"] - info_d["iterations"]) <= 1  # same path up to round-off
-    assert g_s == pytest.approx(g_d, rel=1e-6)
-    assert lmi.check_point(form, vals_s, g_s).holds
+    s = sdp.solve_formulation_native(form, None, 1e-7, 1e6, structured=True)
+    d = sdp.solve_formulation_native(form, None, 1e-7, 1e6, structured=False)
+    assert s.structured and not d.structured
+    assert s.status is d.status is SDPStatus.OPTIMAL
+    assert abs(s.iterations - d.iterations) <= 1  # same path up to round-off
+    assert s.g == pytest.approx(d.g, rel=1e-6)
+    assert lmi.check_point(form, s.values, s.g).holds
 
 
-def test_builder_outside_the_affine_algebra_falls_back_to_probing(cstr):
-    """A builder doing an operation Affine does not define (here an elementwise product) still solves."""
+def test_builder_outside_the_affine_algebra_raises_and_probing_is_explicit(cstr):
+    """A builder doing an operation Affine does not define (here an elementwise product) is an error of the
+    structured path, not a silent switch to the dense one; asked for explicitly, the dense (probed) path solves it."""
     base = lmi.corollary1(augment(cstr))
 
     def build_elementwise(v, g):
         X = v["X"]  # numpy: X * ones is X; Affine defines no elementwise product (AttributeError)
         extra = -(X * np.ones(X.shape)) if isinstance(X, np.ndarray) else -X.hadamard(np.ones(X.shape))
-        return base.build(v, g) + [("X * 1", [[extra]])]
+        return [*base.build(v, g), ("X * 1", [[extra]])]
 
     form = lmi.Formulation("odd", base.variables, build_elementwise, "(26)")
-    data, _nx = sdp.problem_data(form, None, 1e-7, 1e6)
+    with pytest.raises(AttributeError, match="hadamard"):
+        sdp.problem_data(form, None, 1e-7, 1e6)
+    with pytest.raises(AttributeError, match="hadamard"):
+        sdp.solve_formulation_native(form, None, 1e-7, 1e6)
+    data, _nx = sdp.problem_data(form, None, 1e-7, 1e6, structured=False)
     assert isinstance(data, sdp.SDPData)
-    status, values, g, info = sdp.solve_formulation_native(form, None, 1e-7, 1e6)
-    assert not info["structured"] and status in ("optimal", "inaccurate")
-    assert lmi.check_point(form, values, g).margin > -1e-6
+    sol = sdp.solve_formulation_native(form, None, 1e-7, 1e6, structured=False)
+    assert not sol.structured and sol.status.has_point
+    assert lmi.check_point(form, sol.values, sol.g).margin > -1e-6
+
+
+@pytest.mark.parametrize("frac, bound", [(1.05, float("inf")), (1.5, float("inf")), (1.05, 1e6)])
+def test_infeasible_formulation_is_a_status_without_a_point(frac, bound):
+    """Beyond the delay margin of x' = -x(t - tau) (a d < pi / 2, tests/support/problems.py) Theorem 1 has no
+    solution for K = 0: the native EVP finds the infeasibility certificate (it used to run out of iterations,
+    "failed"), the chokepoint maps it, and the independent Clarabel says the same.  ``bound``: no box (the
+    chokepoint's default) and the synthesis' box |x_i| <= 1e6."""
+    from fmu_controller.solver import Solver, SolveStatus, solve_formulation
+    from tests.support.problems import delay_margin_problem
+
+    form = lmi.theorem1(augment(delay_margin_problem(1.0, frac * np.pi / 2)), np.zeros((1, 2)))
+    sol = sdp.solve_formulation_native(form, None, 1e-7, bound)
+    assert sol.status is SDPStatus.INFEASIBLE and sol.values is None and sol.g is None
+    out = solve_formulation(form, Solver.NATIVE, evp_bound=bound)
+    assert out.status is SolveStatus.INFEASIBLE and not out.has_point and out.raw_status == "infeasible"
+    assert solve_formulation(form, Solver.CLARABEL, evp_bound=bound).status is SolveStatus.INFEASIBLE

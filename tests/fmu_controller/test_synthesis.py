@@ -22,6 +22,7 @@ from tests.support.problems import (
 
 
 # ---- the paper's example -----------------------------------------------------------------------
+@pytest.mark.slow
 def test_paper_gains_k8_certified_at_0826(cstr):
     """SPEC.md section 8: the printed k = 8 gains satisfy Theorem 1 at gamma = 0.826."""
     res = certify(cstr, PAPER_K8)
@@ -31,6 +32,7 @@ def test_paper_gains_k8_certified_at_0826(cstr):
     assert res.report.lambda_max["(15)"] < 0 and res.report.lambda_max["(8)"] < 0
 
 
+@pytest.mark.slow
 def test_paper_gains_k8_not_certified_below_their_minimum(cstr):
     """The check is not vacuous: below the Theorem 1 minimum for these gains nothing is certified."""
     best = certify(cstr, PAPER_K8, CertifyOptions(optimal=True))
@@ -46,6 +48,7 @@ def test_paper_gains_k15_minimum_gamma_reported(cstr):
     assert 0.5 < res.gamma_certified < 1.0
 
 
+@pytest.mark.slow
 def test_unstable_gain_not_certified(cstr):
     """A gain that destabilises the closed loop (At not Hurwitz) can never be certified."""
     K = np.array([[0.0, 50.0, 0.0, 0.0]])  # x2' = (-1.55 + 0.3*50) x2 + ...: unstable
@@ -72,6 +75,7 @@ EVP_CASES = {
 
 
 @pytest.mark.parametrize("case", sorted(EVP_CASES))
+@pytest.mark.slow
 def test_evp_gain_certified_by_theorem1_at_no_larger_gamma(case):
     problem = EVP_CASES[case]()
     res = synthesize(problem, SynthesisOptions(optimal=True))
@@ -90,6 +94,7 @@ def test_feasibility_at_paper_gamma(cstr):
     assert res.gamma_certified <= 0.826
 
 
+@pytest.mark.slow
 def test_infeasible_gamma_is_not_certified(cstr):
     """Far below the EVP minimum the design LMIs cannot hold."""
     best = synthesize(cstr, SynthesisOptions(optimal=True, recertify=False))
@@ -144,6 +149,7 @@ def _hinf_sweep(At, Bwt, Cyt, Dywt, T):
 
 
 @pytest.mark.parametrize("seed,fold", [(0, False), (1, False), (2, True)])
+@pytest.mark.slow
 def test_delay_free_linear_hinf_norm_below_certified_gamma(seed, fold):
     """Bounded-real check: the closed-loop H-inf norm v -> T^(1/2) e (frequency sweep) <= gamma_certified.
 
@@ -177,6 +183,7 @@ MARGIN = math.pi / (2 * A_COEF)
 
 
 @pytest.mark.parametrize("frac", [1.0, 1.05, 1.5, 3.0])
+@pytest.mark.slow
 def test_delay_margin_never_certified_beyond(frac):
     """x' = -a x(t-tau) is unstable for some constant tau <= d once a d >= pi/2: no gamma may be certified."""
     res = certify(delay_margin_problem(A_COEF, frac * MARGIN), np.zeros((1, 2)), CertifyOptions(optimal=True))
@@ -190,6 +197,7 @@ def test_delay_margin_certified_well_inside(frac):
     assert res.certified and res.margin > 0
 
 
+@pytest.mark.slow
 def test_delay_margin_certified_gamma_grows_towards_margin():
     """The certified attenuation level can only get worse as d grows (the admissible delay set grows)."""
     gammas = [certify(delay_margin_problem(A_COEF, f * MARGIN), np.zeros((1, 2)), CertifyOptions(optimal=True)).gamma_certified
@@ -198,6 +206,7 @@ def test_delay_margin_certified_gamma_grows_towards_margin():
 
 
 # ---- solver chokepoint and fallback ------------------------------------------------------------
+@pytest.mark.slow
 def test_fallback_to_next_solver_when_first_fails(cstr, monkeypatch, caplog):
     real = solver.solve_formulation
 
@@ -225,7 +234,8 @@ def test_no_fallback_gives_up(cstr, monkeypatch):
     monkeypatch.setattr("fmu_controller.synthesis.solve_formulation", broken)
     res = certify(cstr, PAPER_K8, CertifyOptions(solve=SolveOptions(fallback=False)))
     assert not res.certified and res.status is ResultStatus.SOLVER_FAILED
-    assert len(res.report.attempts) == 1
+    # Only the first solver: at the level, then once a decade below (the ladder, which stops at a failure).
+    assert [a.split(":")[0] for a in res.report.attempts] == ["native", "native"]
 
 
 def test_numerical_check_rejects_a_bad_point(cstr):
@@ -251,7 +261,7 @@ def test_result_json_and_controller_spec(cstr):
     assert d["gamma_over_k"] == pytest.approx(d["gamma"] / d["k"])
     spec = res.to_controller_spec()
     np.testing.assert_array_equal(np.hstack([spec.K1, spec.K2]), res.K)
-    assert spec.problem["design"]["k"] == 8.0 and spec.certificate["certified"] is True
+    assert spec.problem["design"]["k"] == 8.0 and spec.certificate.certified is True
 
 
 def test_gain_shape_checked(cstr):
@@ -275,6 +285,7 @@ def test_native_solver_certifies_paper_gains_and_agrees_with_clarabel(cstr):
 
 
 @pytest.mark.parametrize("n", [3, 6])
+@pytest.mark.slow
 def test_native_solver_synthesis_recertified(n):
     problem = random_delayed_problem(n, seed=2)
     res = synthesize(problem, SynthesisOptions(optimal=True, solve=SolveOptions(solver=Solver.NATIVE, fallback=False)))
@@ -282,6 +293,7 @@ def test_native_solver_synthesis_recertified(n):
     assert res.gamma_certified <= res.gamma
 
 
+@pytest.mark.slow
 def test_native_solver_refuses_beyond_delay_margin():
     res = certify(delay_margin_problem(A_COEF, 1.05 * MARGIN), np.zeros((1, 2)),
                   CertifyOptions(optimal=True, solve=SolveOptions(solver=Solver.NATIVE, fallback=False)))
@@ -305,15 +317,19 @@ def test_sdp_probe_reproduces_the_builder(cstr):
 
 # ---- Theorem 2 implies Theorem 1 (SPEC.md section 5), on the numbers ----------------------------
 @pytest.mark.parametrize("case", ["cstr-k8", "cstr-mu-above-1", "random-delayed-n3"])
+@pytest.mark.slow
 def test_theorem2_point_maps_to_a_theorem1_point(case):
     """P = X^-1, Q = P Y P, R = P Y3 P, S = P Y4 P, Sig = V^-1 satisfies (15)+(8) at the design gamma.
 
     Independent of any Theorem 1 solve: it checks the two transcriptions against the
     congruence that derives (17) from (15); a sign or block slip in either breaks it.
     """
+    from fmu_controller.scaling import scale_problem, scaling_for
     from fmu_controller.synthesis import _theorem1_point
 
+    # The problem as synthesis solves it (scaled exactly by powers of two, fmu_controller.scaling).
     problem = EVP_CASES[case]()
+    problem = scale_problem(problem, scaling_for(problem))
     aug = augment(problem)
     form2 = lmi.theorem2(aug)
     g = 1.3 * synthesize(problem, SynthesisOptions(optimal=True, recertify=False)).gamma
@@ -330,6 +346,7 @@ def test_theorem2_point_maps_to_a_theorem1_point(case):
     assert not lmi.check_point(form1, point, (0.5 * best.gamma_certified) ** 2).holds
 
 
+@pytest.mark.slow
 def test_native_recovers_a_recertifiable_gain_when_the_evp_gain_is_extreme():
     """Delay-free linear plant without a control weight: the EVP optimum has unbounded gain; the
     delivered gain must still be re-certified by Theorem 1 at a level no larger than its design gamma."""

@@ -51,6 +51,7 @@ def write_toml(path: Path, data) -> Path:
 
 
 # ---- success paths ---------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_certify_paper_gains_leading_minus_subprocess():
     """The issue's exact command line: a --gains value that starts with a minus sign."""
     proc = run_subprocess("certify", CSTR_TOML, "--gains", PAPER_GAINS, "--json")
@@ -83,9 +84,10 @@ def test_certify_optimal_and_output(capsys, tmp_path):
     assert d["optimal"] is True and d["gamma_certified"] < 0.826
     spec = load_controller(out_file)
     np.testing.assert_allclose(np.hstack([spec.K1, spec.K2]), PAPER_K8)
-    assert spec.certificate["certified"] is True and spec.gamma == pytest.approx(d["gamma_certified"])
+    assert spec.certificate.certified is True and spec.gamma == pytest.approx(d["gamma_certified"])
 
 
+@pytest.mark.slow
 def test_certify_not_certified_exit_1(capsys, tmp_path):
     out_file = tmp_path / "never.json"
     code, out, _ = run_cli(capsys, "certify", CSTR_TOML, "--gains", PAPER_GAINS, "--gamma", "0.1", "--json", "-o", out_file)
@@ -94,6 +96,7 @@ def test_certify_not_certified_exit_1(capsys, tmp_path):
     assert not out_file.exists()
 
 
+@pytest.mark.slow
 def test_synthesize_json_output_and_certify_roundtrip(capsys, tmp_path):
     ctrl = tmp_path / "controller.json"
     code, out, _ = run_cli(capsys, "synthesize", CSTR_TOML, "-o", ctrl, "--json")
@@ -109,12 +112,14 @@ def test_synthesize_json_output_and_certify_roundtrip(capsys, tmp_path):
     assert code == 0 and json.loads(out)["certified"] is True
 
 
+@pytest.mark.slow
 def test_synthesize_overrides_and_human_output(capsys):
     code, out, _ = run_cli(capsys, "synthesize", CSTR_TOML, "--k", "15", "--optimal", "--method", "theorem2")
     assert code == 0
     assert "k = 15" in out and "gamma_certified" in out and "EVP" in out
 
 
+@pytest.mark.slow
 def test_synthesize_infeasible_exit_1(capsys):
     code, out, _ = run_cli(capsys, "synthesize", CSTR_TOML, "--gamma", "0.001", "--json")
     assert code == 1

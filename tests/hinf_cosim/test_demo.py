@@ -11,6 +11,7 @@ from hinf_cosim.cli import main
 from orchestrator import read_csv
 
 RUNS = [f"k{k}-{g}-{r}" for k in (8, 15) for g in ("designed", "optimal", "paper") for r in ("sine", "staircase")]
+pytestmark = pytest.mark.slow  # every test reads the one demo run (about 9 s: synthesis, 12 co-simulations, plots)
 
 
 @pytest.fixture(scope="module")
@@ -73,3 +74,27 @@ def test_a_demo_system_file_reruns(demo, tmp_path):
     _, a = read_csv(run / "results.csv")
     _, b = read_csv(tmp_path / "again" / "results.csv")
     np.testing.assert_array_equal(a, b)  # same FMUs, same noise seed: the same run
+
+
+def test_demo_native_controller_reproduces_the_python_backed_loop(demo):
+    """The k = 8 design exported both ways; its sine loop rerun with native FMUs agrees sample by sample.
+
+    The bound (1e-11 relative + 1e-12 of the signal's size) is the demo's own, from the 12 digits of
+    results.csv; here it is re-applied to the two files, so a demo that claimed agreement wrongly fails.
+    """
+    from tests.support.c_host import compiler
+
+    out = demo[0] / "hinf-cosim-demo"
+    native = json.loads((out / "demo.json").read_text())["native"]
+    if compiler() is None:
+        assert "skipped" in native and "CC" in native["skipped"]
+        pytest.skip("no C compiler: the demo skips the native comparison, as checked")
+    assert (out / "fmus" / "controller-k8-designed-native.fmu").is_file()
+    assert native["agree"] is True and native["compared_with"] == "k8-designed-sine"
+    names_py, py = read_csv(out / "runs" / "k8-designed-sine" / "results.csv")
+    names_c, c = read_csv(out / native["dir"] / "results.csv")
+    assert names_py == names_c and py.shape == c.shape
+    for j, name in enumerate(names_py):
+        bound = 1e-11 * np.abs(py[:, j]) + 1e-12 * max(1.0, np.max(np.abs(py[:, j])))
+        assert np.all(np.abs(py[:, j] - c[:, j]) <= bound), name
+    assert "## Native FMUs" in (out / "report.md").read_text()

@@ -37,6 +37,7 @@ def manipulator_demo(tmp_path_factory):
     return run_plant_demo("manipulator", out, options)
 
 
+@pytest.mark.slow
 def test_demo_writes_every_artefact(manipulator_demo):
     r = manipulator_demo
     expected = ("problem.toml", "controller.json", "controller.fmu", "plant.fmu", "reference.fmu", "noise.fmu",
@@ -58,12 +59,13 @@ def test_demo_writes_every_artefact(manipulator_demo):
     assert again.design.k == ref.design.k and again.design.gamma is None
     # the system file says what ran: the scenario's step, the stop asked for, the certified gamma
     system = tomllib.loads(r.system_file.read_text())
-    assert system["simulation"] == {"stop": STOP, "step": 0.01}
+    assert system["simulation"] == {"start": 0.0, "stop": STOP, "step": 0.01, "algorithm": "gauss-seidel"}
     assert system["metrics"]["gamma_certified"] == r.gamma_certified
     summary = json.loads((r.out_dir / "summary.json").read_text())
     assert summary["status"] == "completed" and summary["simulation"]["steps_completed"] == 1000
 
 
+@pytest.mark.slow
 def test_demo_metrics_are_sane(manipulator_demo):
     """Figures recomputed from results.csv; the H-infinity bound holds with a non-vacuous run.
 
@@ -98,6 +100,7 @@ def test_demo_metrics_are_sane(manipulator_demo):
     assert r.synthesis_s > 0.0 and r.simulation_s > 0.0
 
 
+@pytest.mark.slow
 def test_write_gallery(manipulator_demo, tmp_path):
     md, js = write_gallery([manipulator_demo], tmp_path)
     text = md.read_text()
@@ -124,7 +127,7 @@ def test_write_gallery(manipulator_demo, tmp_path):
 def test_plant_problem_matches_example_files(plant, size, example):
     """The scenario's tracking data and the definition give exactly the problem of examples/<plant>.toml.
 
-    The files are the documented problems (hand-written for the CSTR, generated for the others);
+    The files are the documented problems (generated: python -m hinf_cosim.examples write);
     this keeps the library's data and the files from drifting apart.  Same float64 values: rtol 1e-13.
     """
     ours = plant_problem(plant, size=size)
@@ -161,6 +164,7 @@ def test_overrides_and_bad_input(tmp_path):
     assert not any(tmp_path.iterdir())  # failed before writing anything
 
 
+@pytest.mark.slow
 def test_cli_demo_plant(tmp_path, capsys):
     """``hinf-cosim demo --plant NAME`` dispatches to run_plant_demo and prints its row with --json."""
     from hinf_cosim.cli import main

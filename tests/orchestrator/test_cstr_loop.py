@@ -119,6 +119,7 @@ def on_grid(t_ref, y_ref, t):
     return y_ref[idx]
 
 
+@pytest.mark.slow
 def test_dde_reference_is_converged(dde):
     """The reference itself: halving its step changes y by far less than the coupling error studied."""
     t, Z = dde
@@ -126,6 +127,7 @@ def test_dde_reference_is_converged(dde):
     assert np.max(np.abs(Z2[:, 1] - Z[::2, 1])) < 1e-5
 
 
+@pytest.mark.slow
 def test_cstr_loop_matches_the_monolithic_dde(orch_cstr_loop, dde):
     t_ref, Z = dde
     h = 0.001
@@ -146,6 +148,7 @@ def test_cstr_loop_matches_the_monolithic_dde(orch_cstr_loop, dde):
     assert np.max(np.abs(err)) < 1.05 * np.max(np.abs(pred))
 
 
+@pytest.mark.slow
 def test_coupling_error_is_first_order(orch_cstr_loop, dde):
     t_ref, Z = dde
     errs = []

@@ -76,6 +76,24 @@ region = { "src.y" = [0.0, 2.0] }
     assert again == spec
 
 
+@pytest.mark.parametrize(("T", "written"), [
+    ("0.01", "T = 0.01"),                              # T I: a number
+    ("[0.01, 0.02]", "T = [0.01, 0.02]"),              # diagonal: its entries
+    ("[[2.0, 0.5], [0.5, 1.0]]", "T = [[2.0, 0.5], [0.5, 1.0]]"),  # full: the matrix
+])
+def test_the_writer_keeps_comments_and_the_shortest_weight(tmp_path, orch_fmus, T, written):
+    text = base(orch_fmus, connections='["src.y -> g.u"]', extra='log = ["g.y", "src.y"]') + f"""
+[metrics]
+error = ["g.y", "src.y"]
+T = {T}
+"""
+    spec = load_system(write(tmp_path, text))
+    out = system_to_toml(spec, relative_to=tmp_path, comment="first line\nsecond line")
+    assert out.startswith("# first line\n# second line\nconnections = [")
+    assert written in out.splitlines()
+    assert parse_system(tomllib.loads(out), base_dir=tmp_path) == spec
+
+
 BAD_FILES = [
     # (what, overrides for base(), expected fragments of the message)
     ("unknown top-level key", dict(extra="conections = []"), ["unknown key 'conections'", "connections"]),

@@ -74,6 +74,7 @@ def test_simulate_fmu_alone_matches_the_in_process_runtime(cstr_fmu):
     slave = load_slave_class(CSTR)(instance_name="ref")
     slave.set_real([slave._par_vr["x0[1]"], slave._par_vr["x0[2]"]], [0.2, 1.0])
     slave.setup_experiment(0.0)
+    slave.enter_initialization_mode()
     slave.exit_initialization_mode()
     for k in range(500):
         assert slave.do_step(k * 0.01, 0.01)
@@ -91,6 +92,7 @@ def reference_40s():
     return t, U, W, solve_reference(CSTR, None, t, U, W)
 
 
+@pytest.mark.slow  # with its share of the 40 s reference (about 1.4 s)
 def test_accuracy_40s_default_settings(cstr_fmu, open_fmu, reference_40s):
     """Issue 3: the plant FMU at its defaults agrees with an independent DDE solution to 1e-6 over 40 s.
 
@@ -107,6 +109,7 @@ def test_accuracy_40s_default_settings(cstr_fmu, open_fmu, reference_40s):
     assert ref.iterated_segments > 0  # the vanishing-delay stretches were exercised
 
 
+@pytest.mark.slow  # a second, tighter reference over 10 s (about 0.9 s) plus its share of the first
 def test_reference_is_converged(reference_40s):
     """The reference against itself with a 10x tighter step cap and rtol 1e-12 (first 10 s): far below 1e-6."""
     t, U, W, ref = reference_40s
@@ -115,8 +118,12 @@ def test_reference_is_converged(reference_40s):
     assert np.abs(fine.x - ref.x[:K + 1]).max() < 1e-10
 
 
-@pytest.mark.parametrize("case", ["history_constant_delay", "fast_communication", "coarse_steps", "late_start",
-                                  "variable_steps"])
+# the constant-delay case (about 0.3 s) stays in the quick loop; the others take 0.5-1.7 s each
+@pytest.mark.parametrize("case", ["history_constant_delay",
+                                  pytest.param("fast_communication", marks=pytest.mark.slow),
+                                  pytest.param("coarse_steps", marks=pytest.mark.slow),
+                                  pytest.param("late_start", marks=pytest.mark.slow),
+                                  pytest.param("variable_steps", marks=pytest.mark.slow)])
 def test_accuracy_other_settings(cstr_fmu, open_fmu, case):
     """Non-constant initial function with a constant delay; 10 ms communication steps; 0.25 s steps
     (sub-stepping); a start time t0 = 4 (tau(t) is absolute time, the history is relative to t0)."""
@@ -334,6 +341,7 @@ def slave():
     """The CSTR runtime script imported in-process (the same text the FMU carries), initialised."""
     s = load_slave_class(CSTR)(instance_name="inproc")
     s.setup_experiment(0.0)
+    s.enter_initialization_mode()
     s.exit_initialization_mode()
     return s
 

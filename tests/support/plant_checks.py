@@ -1,4 +1,4 @@
-"""Helpers shared by the tests of the issue-5 plants (manipulator, chua, chua_network, grn).
+"""Helpers shared by the tests of the gallery plants (manipulator, chua, chua_network, grn).
 
 * :func:`dde_reference` — an independent solution of a plant's delay
   differential equation for a *constant* delay, by the method of steps with
@@ -6,6 +6,11 @@
   delayed state taken from the previous interval's dense output.  It shares
   nothing with the plant FMU's RK4 / Hermite buffer but the kernel's ``rhs``.
 * :func:`run_plant_fmu` — drive a plant FMU through fmpy with a constant input.
+* :func:`default_delay_accuracy` — the FMU at its default settings against
+  :func:`tests.support.dde_oracle.solve_reference`.
+* :func:`assert_problem_matches`, :func:`synthesize_and_certify`,
+  :func:`run_closed_loop_and_check`, :func:`assert_state_round_trip` — the
+  other checks of ``tests/plant_fmus/test_gallery_plants.py`` (one row per plant).
 """
 
 from __future__ import annotations
@@ -133,7 +138,7 @@ def gallery_module():
     import importlib.util
     import sys
 
-    name = "issue5_plants_gallery"
+    name = "examples_plants_gallery"
     if name not in sys.modules:
         spec = importlib.util.spec_from_file_location(name, EXAMPLES / "plants_gallery.py")
         module = importlib.util.module_from_spec(spec)

@@ -8,14 +8,15 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from fmu_controller import paper
 from fmu_controller.problem import TrackingProblem, load_problem, problem_from_mapping
 
 ROOT = Path(__file__).resolve().parents[2]  # the repository
 CSTR_TOML = ROOT / "examples" / "cstr.toml"
 
-#: SPEC.md section 8: the gains printed in the paper.
-PAPER_K8 = np.array([[-142.4924, -157.075, 581.1610, 17.8439]])
-PAPER_K15 = np.array([[-157.3569, -171.7296, 641.8698, 18.0441]])
+#: SPEC.md section 8: the gains printed in the paper, K = [K1 K2] (:mod:`fmu_controller.paper`).
+PAPER_K8 = paper.paper_gain(8)
+PAPER_K15 = paper.paper_gain(15)
 
 
 def cstr_mapping() -> dict[str, Any]:

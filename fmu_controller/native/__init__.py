@@ -1,0 +1,15 @@
+"""Native (plain C99) FMUs generated from the same records as the Python-backed ones.
+
+:func:`export_native_controller` writes the controller of a
+:class:`~fmu_controller.controller_file.ControllerSpec` as an FMI 2.0 (or 3.0)
+co-simulation FMU whose binary is compiled at export with ``$CC`` (else
+``cc``) and needs only libc and libm: no Python at run time.  The C source
+ships under ``sources/``.  :mod:`fmu_controller.native.build` holds the
+compiler call, the modelDescription writer and the zip layout, shared with the
+native signal sources of :mod:`plant_fmus.native_sources`.
+"""
+
+from fmu_controller.native.build import DefaultExperiment, FmiVersion, find_compiler
+from fmu_controller.native.controller import export_native_controller, native_controller_model
+
+__all__ = ["export_native_controller", "native_controller_model", "FmiVersion", "DefaultExperiment", "find_compiler"]

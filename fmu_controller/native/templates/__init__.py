@@ -1,0 +1,1 @@
+"""C templates of the native FMUs (package data: fragments concatenated into one source file)."""

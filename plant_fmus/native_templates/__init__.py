@@ -1,0 +1,1 @@
+"""C templates of the native signal sources (package data)."""

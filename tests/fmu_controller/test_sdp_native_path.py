@@ -1,0 +1,107 @@
+"""The canonical problems are solved by the native solver's structured path, and that path never falls back silently.
+
+Every call of the solver chokepoint during a synthesis or certification is
+recorded (a spy around ``fmu_controller.synthesis.solve_formulation`` that
+calls the real one).  On the paper's CSTR (Theorem 2 EVP), the paper's k = 8
+gains (Theorem 1) and a seeded random n = 5 problem, every call must be the
+native solver on structured data, and the certified answer must be native's:
+a regression that made the default solver fail there would otherwise only
+show up as a slower run through Clarabel.  The second half injects faults
+into the structured path: a bug (TypeError / ValueError) raises; a numerical
+failure (LinAlgError) is a status, and the cross-solver fallback that then
+takes over is logged as a WARNING.
+"""
+
+from __future__ import annotations
+
+import re
+
+import numpy as np
+import pytest
+
+from fmu_controller import lmi, solver
+from fmu_controller.augmented import augment
+from fmu_controller.sdp import operators, structured
+from fmu_controller.solver import Solver, SolveStatus
+from fmu_controller.synthesis import SynthesisOptions, certify, synthesize
+from tests.support.problems import PAPER_K8, random_problem
+
+
+@pytest.fixture
+def calls(monkeypatch):
+    """Every SolveOutcome the synthesis obtains, in order."""
+    seen = []
+    real = solver.solve_formulation
+
+    def spy(form, which, **kw):
+        out = real(form, which, **kw)
+        seen.append(out)
+        return out
+
+    monkeypatch.setattr("fmu_controller.synthesis.solve_formulation", spy)
+    return seen
+
+
+def _only_native_structured(calls, report):
+    assert calls, "no solver call recorded"
+    assert {(o.solver, o.backend) for o in calls} == {(Solver.NATIVE, "native/structured")}
+    assert report.solver == "native"
+    assert all(a.startswith("native:") for a in report.attempts), report.attempts
+
+
+@pytest.mark.slow
+def test_paper_cstr_theorem2_evp_is_solved_natively(cstr, calls):
+    res = synthesize(cstr, SynthesisOptions(optimal=True))  # the EVP of Theorem 2, default solver options
+    assert res.certified
+    _only_native_structured(calls, res.design)
+    assert any(o.status in (SolveStatus.OPTIMAL, SolveStatus.INACCURATE) and o.g is not None for o in calls)
+
+
+@pytest.mark.slow
+def test_paper_k8_gains_are_certified_natively(cstr, calls):
+    res = certify(cstr, PAPER_K8)
+    assert res.certified
+    _only_native_structured(calls, res.report)
+
+
+@pytest.mark.slow
+def test_random_n5_problem_is_solved_natively(calls):
+    """The design (Theorem 2 EVP, then the well-centred point); its Theorem 1 re-certification bisects over
+    about a dozen solves (docs/performance.md), which would only make this test slower, not stronger."""
+    res = synthesize(random_problem(5, seed=0), SynthesisOptions(optimal=True, recertify=False))
+    assert res.design.holds
+    _only_native_structured(calls, res.design)
+
+
+# ---- faults in the structured path ---------------------------------------------------------------
+@pytest.mark.parametrize("where", ["data", "schur"])
+@pytest.mark.parametrize("error", [TypeError, ValueError, AttributeError])
+def test_a_bug_in_the_structured_path_raises(cstr, monkeypatch, error, where):
+    """Before, a bug building the structured data fell back to the dense data, one in the solve to Clarabel."""
+    def broken(*args, **kwargs):
+        raise error(f"simulated bug in the structured {where}")
+
+    if where == "data":
+        monkeypatch.setattr(structured, "merge_terms", broken)
+    else:
+        monkeypatch.setattr(operators.StructuredOps, "schur", broken)
+    form = lmi.theorem1(augment(cstr), PAPER_K8)
+    with pytest.raises(error, match="simulated bug"):
+        solver.solve_formulation(form, Solver.NATIVE)
+    with pytest.raises(error, match="simulated bug"):  # not caught on the way, not handed to Clarabel
+        certify(cstr, PAPER_K8)
+
+
+@pytest.mark.slow
+def test_a_numerical_failure_is_a_status_and_the_logged_fallback_takes_over(cstr, monkeypatch, caplog):
+    def singular(self, Xs, Zis):
+        raise np.linalg.LinAlgError("simulated singular Schur complement")
+
+    monkeypatch.setattr(operators.StructuredOps, "schur", singular)
+    form = lmi.theorem1(augment(cstr), PAPER_K8)
+    out = solver.solve_formulation(form, Solver.NATIVE, g_fixed=0.826**2)
+    assert out.status is SolveStatus.FAILED and out.raw_status == "numerical" and not out.values
+    with caplog.at_level("WARNING"):
+        res = certify(cstr, PAPER_K8)
+    assert res.certified and res.report.solver == "clarabel"
+    assert re.search(r"native gave no certified point\b.*; trying clarabel", caplog.text)
