@@ -122,14 +122,21 @@ def _evp_child(n: int, seed: int, solver: str, conn) -> None:
     row: dict = {"status": "?", "gamma": float("nan"), "cert": False, "margin": float("nan"), "threads": ""}
     t0 = time.perf_counter()
     if solver == "native":
-        from fmu_controller.sdp.threads import _blas_controller, choose_threads
+        used: list[int] = []  # the thread count the solve chose (its debug record)
 
+        class _Threads(logging.Handler):
+            def emit(self, record: logging.LogRecord) -> None:
+                used.append(int(record.args[0]))  # type: ignore[index]
+
+        tlog = logging.getLogger("fmu_controller.sdp.threads")
+        tlog.setLevel(logging.DEBUG)
+        tlog.addHandler(_Threads())
+        tlog.propagate = False
+        t0 = time.perf_counter()
         out = solve_formulation(form, Solver.NATIVE, evp_bound=EVP_BOUND)
         wall = time.perf_counter() - t0
         values, g, row["status"] = dict(out.values), out.g, out.raw_status
-        counts = [lib.num_threads for lib in _blas_controller().lib_controllers]
-        m = 5 * (n + 2) * (n + 3) // 2 + max(1, n // 2) + (n + 2) + 1
-        row["threads"] = str(choose_threads(m, max(counts) if counts else None))
+        row["threads"] = ",".join(str(k) for k in used)
     else:
         import cvxpy as cp
 
@@ -177,6 +184,11 @@ def _run_child(n: int, seed: int, solver: str, timeout: float) -> dict:
         if proc.is_alive():
             proc.kill()
         proc.join()
+
+
+def _solver_name(name: str) -> str:
+    """``--solvers`` in any case: ``native`` or the cvxpy name (``cvxopt`` -> ``CVXOPT``)."""
+    return "native" if name.lower() == "native" else name.upper()
 
 
 def _busy() -> None:  # pragma: no cover - runs in the load processes
@@ -252,7 +264,7 @@ def main(argv=None) -> int:
     ap.add_argument("--load", action="store_true",
                     help="the EVP alone with the native solver, CVXOPT, Clarabel and SDPA, quiet and then with one "
                          "busy process per CPU (default n = 5 10 20 30)")
-    ap.add_argument("--solvers", nargs="+", default=list(LOAD_SOLVERS), choices=list(LOAD_SOLVERS),
+    ap.add_argument("--solvers", nargs="+", default=list(LOAD_SOLVERS), choices=list(LOAD_SOLVERS), type=_solver_name,
                     help="--load: the solvers (default all)")
     ap.add_argument("--repeat", type=int, default=1, help="--load: solves per solver and phase (default 1)")
     ap.add_argument("--timeout", type=float, default=120.0, help="--load: seconds per solve before it is killed")

@@ -11,8 +11,8 @@ BLAS pools for the duration of one solve:
   :func:`~fmu_controller.sdp.solve_formulation_native`) forces a count;
 - otherwise one thread when the Schur complement has fewer than
   :data:`MULTITHREAD_MIN_UNKNOWNS` rows, else as many as the CPUs this
-  process may run on (``os.sched_getaffinity``), at most
-  :data:`MAX_AUTO_THREADS`;
+  process may run on (``os.sched_getaffinity``) that no other task wants
+  (:func:`idle_cpus`), at most :data:`MAX_AUTO_THREADS`;
 - never more than the limit already in effect (``OPENBLAS_NUM_THREADS=1`` in
   a sweep worker, an enclosing ``threadpool_limits``): the automatic choice
   only ever lowers the pools' thread count.
@@ -40,15 +40,16 @@ ENV_VAR = "HINF_COSIM_SOLVER_THREADS"
 
 #: Below this many scalar unknowns ``m`` (rows of the Schur complement) the solver runs on one BLAS thread.
 #:
-#: Measured on the development machine (2 cores, KVM, OpenBLAS 0.3.31; docs/performance.md, "Synthesis
-#: under load"): the Theorem 2 EVP at n = 5, 10, 20 (m = 150, 408, 1298) took 0.27 / 0.43 / 5.9 s on one
-#: thread and 2.1 / 1.9-5.0 / 46 s on two, with one other process running -- two threads were 4-8x
-#: *slower* at every size up to n = 20, because every call waits for the thread the scheduler has
-#: parked.  Only the ``m x m`` Cholesky gains from a second thread, and only on idle cores and for
-#: large ``m``: at m = 4500 it was <CHOL> faster on two threads on a quiet machine.  The solve as a
-#: whole (mostly Schur products of size ~p) never gained by more than that at n <= 40, so two threads
-#: are used from n = 40 (m = 4578) on only, and even there only on idle cores: see below.
-MULTITHREAD_MIN_UNKNOWNS = 1 << 62
+#: Measured on the development machine (2 vCPUs, KVM, OpenBLAS 0.3.31; docs/performance.md, "Synthesis
+#: under load"), the Theorem 2 EVP of ``random_problem(n)``: at n = 5, 10, 20 (m = 150, 408, 1298) it took
+#: 0.27 / 0.43 / 5.9 s on one thread and 2.1 / 1.9-5.0 / 46 s on two while one other process ran -- two
+#: threads were 4-8x *slower*, every call waiting for the thread the scheduler had parked; at n = 30
+#: (m = 2688) and n = 40 (m = 4578) with no other process running two threads gained nothing (29.2 s
+#: against 29.0 s; 141.8 s against 133.2 s).  Only the ``m x m`` Cholesky alone gains (1.3-1.5x at
+#: m = 4500), and its share of an iteration grows with m.  So no crossover exists on this machine up to
+#: m = 4578: two or more threads are used only above it (m >= 5000, n >= 42, not measured), and only on
+#: CPUs that no other task wants at the start of the solve (:func:`idle_cpus`).
+MULTITHREAD_MIN_UNKNOWNS = 5000
 
 #: The automatic choice uses at most this many threads (``os.sched_getaffinity`` caps it further).
 MAX_AUTO_THREADS = 8
