@@ -208,27 +208,29 @@ def generate(root: str | Path = EXAMPLES) -> dict[str, str]:
     return files
 
 
-def write(root: str | Path = EXAMPLES) -> list[Path]:
-    """Regenerate the files under ``root``; returns the paths whose content changed."""
-    root = Path(root)
-    changed = []
+def _drifted(root: Path) -> list[tuple[Path, str]]:
+    """The generated files under ``root`` that are missing or differ, with the text they should hold."""
+    out = []
     for name, text in generate(root).items():
         path = root / name
         if not path.is_file() or path.read_text(encoding="utf-8") != text:
-            path.write_text(text, encoding="utf-8")
-            changed.append(path)
+            out.append((path, text))
+    return out
+
+
+def write(root: str | Path = EXAMPLES) -> list[Path]:
+    """Regenerate the files under ``root``; returns the paths whose content changed."""
+    changed = []
+    for path, text in _drifted(Path(root)):
+        path.write_text(text, encoding="utf-8")
+        changed.append(path)
     return changed
 
 
 def check(root: str | Path = EXAMPLES) -> list[str]:
     """The generated files under ``root`` that are missing or differ from what :func:`write` makes (names)."""
     root = Path(root)
-    drifted = []
-    for name, text in generate(root).items():
-        path = root / name
-        if not path.is_file() or path.read_text(encoding="utf-8") != text:
-            drifted.append(name)
-    return drifted
+    return [path.relative_to(root).as_posix() for path, _ in _drifted(root)]
 
 
 def main(argv: Sequence[str] | None = None) -> int:
